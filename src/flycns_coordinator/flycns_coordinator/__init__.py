@@ -1,0 +1,1 @@
+"""Coordinator node: runs the exported coordinator module and its descending send gates."""

@@ -1,0 +1,1 @@
+"""Limb node: runs the exported limb module and its ascending send gate."""
