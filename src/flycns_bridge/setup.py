@@ -16,5 +16,10 @@ setup(
     maintainer_email="flycns@example.org",
     description="See package.xml.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={
+        "console_scripts": [
+            "bus_node = flycns_bridge.bus_node:main",
+            "recorder = flycns_bridge.recorder:main",
+        ],
+    },
 )

@@ -16,5 +16,10 @@ setup(
     maintainer_email="flycns@example.org",
     description="See package.xml.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={
+        "console_scripts": [
+            "coordinator_node = flycns_coordinator.coordinator_node:main",
+            "central_node = flycns_coordinator.central_node:main",
+        ],
+    },
 )

@@ -11,6 +11,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/BodyState.msg"
   "msg/LimbCommand.msg"
   "msg/BusStats.msg"
+  "msg/BusSlot.msg"
+  "msg/SlotAck.msg"
   DEPENDENCIES std_msgs
 )
 

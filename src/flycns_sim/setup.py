@@ -16,5 +16,9 @@ setup(
     maintainer_email="flycns@example.org",
     description="See package.xml.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={
+        "console_scripts": [
+            "sim_node = flycns_sim.sim_node:main",
+        ],
+    },
 )

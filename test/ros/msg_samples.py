@@ -8,6 +8,8 @@ TOPICS = {
     "/test/body_state": fm.BodyState,
     "/test/limb_command": fm.LimbCommand,
     "/test/bus_stats": fm.BusStats,
+    "/test/bus_slot": fm.BusSlot,
+    "/test/slot_ack": fm.SlotAck,
 }
 
 
@@ -26,6 +28,8 @@ def _fill(msg, seed: int):
                 setattr(msg, name, rng.standard_normal(n).astype(np.float32))
             else:
                 setattr(msg, name, rng.integers(0, 2, n).astype(np.uint8))
+        elif kind == "boolean":
+            setattr(msg, name, bool(rng.integers(0, 2)))
         elif kind in ("float64", "double"):
             setattr(msg, name, float(rng.standard_normal()))
         elif kind in ("uint8", "octet"):

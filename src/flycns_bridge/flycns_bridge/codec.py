@@ -33,6 +33,7 @@ class RejectReason(str, Enum):
     SEQUENCE_MISMATCH = "sequence_mismatch"
     STALE_STEP = "stale_step"
     DUPLICATE_STEP = "duplicate_step"
+    FUTURE_STEP = "future_step"
     WRONG_EPISODE = "wrong_episode"
 
 

@@ -1,0 +1,151 @@
+"""Per-node step logic of the FlyCNS control loop, one object per limb or coordinator.
+
+A control step runs in causal order: sense -> ascend -> coordinate -> descend -> act.
+`LimbAgent` holds one limb's share (ascend and act, plus its descending cache) and
+`CoordinatorAgent` the coordinator's (its four ascending caches, coordinate and descend).
+The ROS limb and coordinator nodes wrap exactly these objects, and the in-process evaluator
+runs one set of them per evaluation reset, so both compute the same system bit for bit:
+every artifact call has batch size 1, as in a node (batched matrix products round differently).
+
+The agents take the exported TorchScript modules and a `GateSpec`; they know nothing of ROS.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import gating, message_cache
+from .bus_spec import JOINTS_PER_LIMB, NUM_LIMBS, PAYLOAD_FLOATS, Direction
+
+
+@dataclass(frozen=True)
+class GateSpec:
+    """How one direction's gates decide (see gating.gate_decision)."""
+
+    mode: gating.GateMode
+    p_min: float = 0.0
+    seed: int = 0
+    rate: float = 1.0  # PERIODIC only
+
+    def decide(self, logit: np.ndarray | None, episode: int, step: int, limbs: np.ndarray,
+               direction: Direction) -> tuple[np.ndarray, np.ndarray]:
+        """Send decisions and effective probabilities for `limbs` (1-D) at one step."""
+        g, p = gating.gate_decision(
+            self.mode,
+            None if logit is None else np.asarray(logit, dtype=np.float64).reshape(1, -1),
+            p_min=self.p_min,
+            seed=self.seed,
+            episode_ids=np.array([episode]),
+            steps=np.array([step]),
+            direction=int(direction),
+            rate=self.rate,
+            limbs=limbs,
+        )
+        return g.reshape(-1), p.reshape(-1)
+
+
+def _torch():
+    import torch  # deferred: flycns_bridge imports without torch for the codec and bus tools
+
+    return torch
+
+
+class LimbAgent:
+    """One limb: encoder, ascending message and gate, descending cache, motor head."""
+
+    def __init__(self, limb_module: Any, limb: int, gate: GateSpec) -> None:
+        if not 0 <= limb < NUM_LIMBS:
+            raise ValueError(f"limb {limb} outside 0..{NUM_LIMBS - 1}")
+        self.module = limb_module
+        self.limb = limb
+        self.gate = gate
+        self._limb_id = _torch().tensor([limb], dtype=_torch().int64)
+        self._limbs = np.array([limb])
+        self.reset(0)
+
+    def reset(self, episode: int) -> None:
+        cache, age = message_cache.initial_cache(1, 1)
+        self.episode = episode
+        self.down_cache, self.down_age = cache[:, 0], age[:, 0]  # (1, 32), (1,)
+        self._h = None
+
+    def ascend(self, limb_obs: np.ndarray, step: int) -> tuple[np.ndarray, bool, float]:
+        """Encode this step's observation (9,); return (ascending message, send?, p_eff)."""
+        torch = _torch()
+        with torch.no_grad():
+            obs = torch.from_numpy(np.asarray(limb_obs, dtype=np.float32).reshape(1, -1))
+            self._h, msg, logit = self.module.ascend(obs, self._limb_id)
+        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING)
+        return msg.numpy().reshape(PAYLOAD_FLOATS), bool(g[0]), float(p[0])
+
+    def receive_descending(self, msg: np.ndarray | None) -> None:
+        """Update the descending cache: `msg` if a packet arrived this step, else None."""
+        sent = np.array([msg is not None])
+        fresh = self.down_cache if msg is None else np.asarray(msg, np.float32).reshape(1, -1)
+        self.down_cache, self.down_age = message_cache.update_cache(
+            self.down_cache, self.down_age, fresh, sent
+        )
+
+    def act(self) -> np.ndarray:
+        """Joint actions (3,) from this step's encoding and the descending cache."""
+        if self._h is None:
+            raise RuntimeError("act() before ascend() in this step")
+        torch = _torch()
+        with torch.no_grad():
+            action = self.module.act(
+                self._h, torch.from_numpy(self.down_cache), torch.from_numpy(self.down_age)
+            )
+        self._h = None
+        return action.numpy().reshape(JOINTS_PER_LIMB)
+
+
+class CoordinatorAgent:
+    """The coordinator: ascending caches, global representation, descending messages and gates."""
+
+    def __init__(self, coordinator_module: Any, gate: GateSpec) -> None:
+        self.module = coordinator_module
+        self.gate = gate
+        self._limbs = np.arange(NUM_LIMBS)
+        self.reset(0)
+
+    def reset(self, episode: int) -> None:
+        self.episode = episode
+        self.up_cache, self.up_age = message_cache.initial_cache(1)  # (1, 4, 32), (1, 4)
+
+    def receive_ascending(self, msgs: dict[int, np.ndarray]) -> None:
+        """Update the four ascending caches with this step's packets, keyed by limb."""
+        sent = np.zeros((1, NUM_LIMBS), dtype=bool)
+        fresh = self.up_cache.copy()
+        for limb, msg in msgs.items():
+            sent[0, limb] = True
+            fresh[0, limb] = np.asarray(msg, np.float32).reshape(PAYLOAD_FLOATS)
+        self.up_cache, self.up_age = message_cache.update_cache(self.up_cache, self.up_age, fresh, sent)
+
+    def coordinate(self, global_obs: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Descending messages (4, 32), send decisions (4,) and p_eff (4,) for this step."""
+        torch = _torch()
+        with torch.no_grad():
+            obs = torch.from_numpy(np.asarray(global_obs, dtype=np.float32).reshape(1, -1))
+            _, msg, logit = self.module.coordinate(
+                obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age)
+            )
+        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.DESCENDING)
+        return msg.numpy().reshape(NUM_LIMBS, PAYLOAD_FLOATS), g, p
+
+
+class CentralAgent:
+    """The Central baseline: one actor on the 48-vector, no bus traffic."""
+
+    def __init__(self, central_module: Any) -> None:
+        self.module = central_module
+
+    def reset(self, episode: int) -> None:
+        self.episode = episode
+
+    def act(self, state: np.ndarray) -> np.ndarray:
+        torch = _torch()
+        with torch.no_grad():
+            obs = torch.from_numpy(np.asarray(state, dtype=np.float32).reshape(1, -1))
+            return self.module(obs).numpy().reshape(NUM_LIMBS * JOINTS_PER_LIMB)

@@ -1,0 +1,312 @@
+"""Bus node: the schedule of the FlyCNS bus, its meter and its statistics.
+
+It owns the step schedule (/bus/slot), hears every node's acknowledgements (/bus/ack), watches
+the eight packet topics as raw CDR (logical bits by the codec's rules, real wire bytes), and
+publishes /bus/stats once per closed step.
+
+  lockstep  a slot closes when every node has acknowledged it; deterministic, as fast as the
+            machine allows.
+  realtime  50 Hz on the wall clock; slots close at fixed offsets into the period, and a packet
+            seen after its slot closed counts as a deadline miss (the receiver uses it next step).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+
+from .files import atomic_write
+from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS, Direction
+from .metering import BusMeter, StepStats
+from .node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    STATS_TOPIC,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    stamp,
+)
+
+ARCHITECTURES = ("modular", "central")
+_TOPIC_LEAF = {Direction.ASCENDING: "ascending", Direction.DESCENDING: "descending"}
+
+
+def parse_episodes(text: str) -> list[int]:
+    """Episode ids from "0-7", "3" or "0,2,5"."""
+    out: list[int] = []
+    for part in filter(None, (p.strip() for p in str(text).split(","))):
+        lo, sep, hi = part.partition("-")
+        out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+    if not out:
+        raise ValueError(f"no episodes in {text!r}")
+    return out
+
+
+class BusNode(Node):
+    def __init__(self) -> None:
+        super().__init__("bus")
+        self.realtime = param(self, "timing", "lockstep", "lockstep | realtime") == "realtime"
+        self.architecture = param(self, "architecture", "modular", "modular | central")
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"architecture {self.architecture!r} is not one of {ARCHITECTURES}")
+        self.episodes = parse_episodes(param(self, "episodes", "0", "episode ids to run, e.g. 0-7"))
+        self.steps = int(param(self, "steps", 1000, "control steps per episode (realtime ticks)"))
+        self.budget = float(param(self, "budget_fraction", 0.0, "nominal budget as a fraction of 8224 (stats only)"))
+        self.period = 1.0 / float(param(self, "rate_hz", 50.0, "realtime control rate"))
+        self.descend_at = float(param(self, "descend_offset", 0.3, "realtime: ascending slot closes at this fraction"))
+        self.act_at = float(param(self, "act_offset", 0.6, "realtime: descending slot closes at this fraction"))
+        self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
+        self.stats_path = param(self, "stats_path", "", "npz file of per-step bus statistics")
+        qos = QosChooser(self)
+        self.pub_slot = self.create_publisher(BusSlot, SLOT_TOPIC, control_qos())
+        self.pub_stats = self.create_publisher(BusStats, STATS_TOPIC, 100)
+        self.create_subscription(SlotAck, ACK_TOPIC, self.on_ack, control_qos())
+        self.watch = []
+        for d in Direction:
+            for i in range(NUM_LIMBS):
+                topic = limb_topic(i, _TOPIC_LEAF[d])
+                self.watch.append(self.create_subscription(
+                    BusPacket, topic, lambda raw, d=d, i=i: self.on_packet(d, i, raw), qos(topic), raw=True))
+        self.meter = BusMeter()
+        self.history: list[StepStats] = []
+        self.lock = threading.Lock()
+        self.expected = {"sim"} | ({"coordinator"} | {f"limb{i}" for i in range(NUM_LIMBS)}
+                                   if self.architecture == "modular" else {"central"})
+        if param(self, "recorder", False, "a recorder joins the start handshake"):
+            self.expected.add("recorder")
+        self.episode_index = 0
+        self.episode: int | None = None
+        self.step = -1
+        self.started: set[str] = set()
+        self.ascended: dict[int, dict[int, SlotAck]] = {}  # step -> limb -> ack
+        self.closing: tuple[int, int, bool] | None = None  # (episode, step, episode_over)
+        self.acked_masks: dict[int, list[int]] = {}
+        self.slot_closed_at: dict[tuple[int, int, int], float] = {}
+        self.last_progress = time.monotonic()
+        self.finished = False
+        self.exit_code = 0
+        self.create_timer(0.02, self.on_timer)
+        self.get_logger().info(f"bus: {'realtime' if self.realtime else 'lockstep'}, {self.architecture}, "
+                               f"episodes {self.episodes}, waiting for {sorted(self.expected)}")
+
+    # -- schedule ------------------------------------------------------------------------------
+    def _slot(self, phase: int, step: int, mask: int = 0) -> None:
+        slot = BusSlot(episode=self.episode, step=step, phase=phase, sent_mask=mask,
+                       wait_for_sent=not self.realtime)
+        stamp(self, slot.header)
+        self.slot_closed_at[(self.episode, step, phase)] = time.monotonic()
+        self.pub_slot.publish(slot)
+        self.last_progress = time.monotonic()
+
+    def _start_episode(self) -> None:
+        self.episode = self.episodes[self.episode_index]
+        self.step, self.started, self.ascended = -1, set(), {}
+        self.meter.new_episode()
+        self._slot(BusSlot.PHASE_EPISODE_START, 0)
+
+    def on_timer(self) -> None:
+        if self.episode is None:
+            # Discovery: start once every node listens to the slots and talks on the acks.
+            if (self.pub_slot.get_subscription_count() >= len(self.expected)
+                    and self.count_publishers(ACK_TOPIC) >= len(self.expected)):
+                self._start_episode()
+            return
+        if self.episode is not None and not self.started >= self.expected:
+            if time.monotonic() - self.last_progress > 1.0:
+                self._slot(BusSlot.PHASE_EPISODE_START, 0)  # a node that joined late hears it again
+            return
+        with self.lock:
+            self._try_close()
+        if not self.realtime and time.monotonic() - self.last_progress > self.timeout:
+            missing = self._missing()
+            self.get_logger().error(f"no progress for {self.timeout:.0f} s at episode {self.episode} step "
+                                    f"{self.step}: waiting for {missing}; stopping the run")
+            self.exit_code = 1
+            self._stop()
+
+    def _missing(self) -> list[str]:
+        if not self.started >= self.expected:
+            return sorted(self.expected - self.started)
+        acks = self.ascended.get(self.step, {})
+        if self.architecture == "modular" and len(acks) < NUM_LIMBS:
+            return [f"limb{i} ascend" for i in range(NUM_LIMBS) if i not in acks]
+        return ["sim step / coordinator descend"]
+
+    def on_ack(self, ack: SlotAck) -> None:
+        if ack.episode != self.episode:
+            return
+        name = {SlotAck.ROLE_SIM: "sim", SlotAck.ROLE_COORDINATOR: "coordinator",
+                SlotAck.ROLE_CENTRAL: "central", SlotAck.ROLE_RECORDER: "recorder"}.get(ack.role, f"limb{ack.limb}")
+        with self.lock:
+            if ack.refused_mask:
+                self.meter.stats(self.episode, int(ack.step)).refused_over_budget += bin(ack.refused_mask).count("1")
+            if ack.phase == BusSlot.PHASE_EPISODE_START:
+                self.started.add(name)
+                if self.started >= self.expected and self.step < 0:
+                    self.step = 0
+                    self._slot(BusSlot.PHASE_SENSE, 0)
+                    if self.realtime:
+                        threading.Thread(target=self._realtime_loop, daemon=True).start()
+            elif ack.phase == BusSlot.PHASE_SENSE and ack.role == SlotAck.ROLE_SIM:
+                step = int(ack.step)
+                if step > 0 or ack.episode_over:
+                    self.closing = (self.episode, step - 1, bool(ack.episode_over))
+                self.step = step
+                self.last_progress = time.monotonic()
+                if not ack.episode_over:
+                    self._maybe_descend()
+            elif ack.phase == BusSlot.PHASE_ASCEND:
+                # Acks of different writers are unordered: a limb's ack of step s may come
+                # before the sim's report that step s began, so keep it until then.
+                self.ascended.setdefault(int(ack.step), {})[int(ack.limb)] = ack
+                self._maybe_descend()
+            elif ack.phase == BusSlot.PHASE_DESCEND and ack.step == self.step:
+                self.acked_masks.setdefault(self.step, [0, 0])[1] = int(ack.sent_mask)
+                if not self.realtime:
+                    self._slot(BusSlot.PHASE_ACT, self.step, int(ack.sent_mask))
+            self._try_close()
+
+    def _maybe_descend(self) -> None:
+        acks = self.ascended.get(self.step, {})
+        if self.realtime or self.architecture != "modular" or len(acks) < NUM_LIMBS:
+            return
+        mask = 0
+        for a in acks.values():
+            mask |= a.sent_mask
+        self.acked_masks[self.step] = [mask, 0]
+        del self.ascended[self.step]
+        self._slot(BusSlot.PHASE_DESCEND, self.step, mask)
+
+    # -- realtime ------------------------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        t0 = time.perf_counter()
+        step = 0
+        while not self.finished and self.episode is not None:
+            base = t0 + step * self.period
+            if step > 0:
+                self._sleep_until(base)
+                with self.lock:
+                    if self.closing is not None and self.closing[2]:
+                        return
+                    self._slot(BusSlot.PHASE_SENSE, step)
+            if self.architecture == "modular":
+                self._sleep_until(base + self.descend_at * self.period)
+                with self.lock:
+                    self._slot(BusSlot.PHASE_DESCEND, step, self.meter.stats(self.episode, step).sent_mask[0])
+                self._sleep_until(base + self.act_at * self.period)
+                with self.lock:
+                    self._slot(BusSlot.PHASE_ACT, step, self.meter.stats(self.episode, step).sent_mask[1])
+            step += 1
+
+    @staticmethod
+    def _sleep_until(deadline: float) -> None:
+        delay = deadline - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+
+    # -- metering ------------------------------------------------------------------------------
+    def on_packet(self, direction: Direction, limb: int, raw: bytes) -> None:
+        try:
+            msg = deserialize_message(raw, BusPacket)
+        except Exception as exc:  # a foreign writer on our topic: refuse, never crash the bus
+            self.get_logger().warning(f"undecodable packet on limb {limb} {direction.name.lower()}: {exc}")
+            return
+        with self.lock:
+            closes = BusSlot.PHASE_DESCEND if direction == Direction.ASCENDING else BusSlot.PHASE_ACT
+            late = self.realtime and (int(msg.episode), int(msg.step), closes) in self.slot_closed_at
+            rejection = self.meter.packet(msg, direction, limb, len(raw), late=late)
+            if rejection is not None:
+                self.get_logger().warning(f"bus refused a packet on {limb_topic(limb, _TOPIC_LEAF[direction])}: "
+                                          f"{rejection}", throttle_duration_sec=1.0)
+            self._try_close()
+
+    def _try_close(self) -> None:
+        if self.closing is None:
+            return
+        episode, step, over = self.closing
+        if step >= 0:
+            if not self.realtime:
+                seen = self.meter.stats(episode, step).sent_mask
+                acked = self.acked_masks.get(step, [0, 0])
+                if seen != acked and time.monotonic() - self.last_progress < 2.0:
+                    return  # packets still in flight to the bus's own reader
+            self._publish_stats(self.meter.close(episode, step))
+            self.acked_masks.pop(step, None)
+        self.closing = None
+        if over:
+            self.episode_index += 1
+            if self.episode_index < len(self.episodes):
+                self._start_episode()
+            else:
+                self._stop()
+
+    def _publish_stats(self, s: StepStats) -> None:
+        t = self.meter.totals
+        msg = BusStats(
+            episode=s.episode, step=s.step,
+            ascending_bits=s.bits[0], descending_bits=s.bits[1],
+            ascending_packets=s.packets[0], descending_packets=s.packets[1],
+            ascending_wire_bytes=s.wire_bytes[0], descending_wire_bytes=s.wire_bytes[1],
+            ascending_sent_mask_limbs=[s.sent_mask[0] >> i & 1 for i in range(NUM_LIMBS)],
+            descending_sent_mask_limbs=[s.sent_mask[1] >> i & 1 for i in range(NUM_LIMBS)],
+            rejected_packets=s.rejected, refused_over_budget=s.refused_over_budget,
+            missed_deadline=s.missed_deadline,
+            total_steps=t.steps, total_ascending_bits=t.bits[0], total_descending_bits=t.bits[1],
+            total_packets=t.packets, total_wire_bytes=t.wire_bytes, total_rejected=t.rejected,
+            total_refused_over_budget=t.refused_over_budget, total_missed_deadline=t.missed_deadline,
+            mean_bits_per_step=t.mean_bits_per_step,
+            budget_bits_per_step=self.budget * FULL_BITS_PER_STEP,
+        )
+        stamp(self, msg.header)
+        self.pub_stats.publish(msg)
+        self.history.append(s)
+
+    def _stop(self) -> None:
+        if self.finished:
+            return
+        self.episode = self.episode if self.episode is not None else 0
+        self._slot(BusSlot.PHASE_STOP, max(self.step, 0))
+        self._write_history()
+        t = self.meter.totals
+        self.get_logger().info(f"bus done: {t.steps} steps, {t.mean_bits_per_step:.0f} bits/step "
+                               f"(up {t.bits[0] / max(t.steps, 1):.0f}, down {t.bits[1] / max(t.steps, 1):.0f}), "
+                               f"{t.rejected} rejected, {t.refused_over_budget} refused, "
+                               f"{t.missed_deadline} late; reasons {dict(self.meter.reasons)}")
+        # Give the STOP slot time to reach everyone before this process exits.
+        self.create_timer(0.3, self._exit)
+
+    def _exit(self) -> None:
+        self.finished = True
+
+    def _write_history(self) -> None:
+        if not self.stats_path:
+            return
+        h = self.history
+        arrays = {
+            "episode": np.array([s.episode for s in h], np.int64),
+            "step": np.array([s.step for s in h], np.int64),
+            "bits": np.array([s.bits for s in h], np.int64).reshape(-1, 2),
+            "packets": np.array([s.packets for s in h], np.int64).reshape(-1, 2),
+            "wire_bytes": np.array([s.wire_bytes for s in h], np.int64).reshape(-1, 2),
+            "sent_mask": np.array([s.sent_mask for s in h], np.int64).reshape(-1, 2),
+            "rejected": np.array([s.rejected for s in h], np.int64),
+            "refused_over_budget": np.array([s.refused_over_budget for s in h], np.int64),
+            "missed_deadline": np.array([s.missed_deadline for s in h], np.int64),
+            "reasons": np.array(sorted(f"{k}={v}" for k, v in self.meter.reasons.items())),
+        }
+        atomic_write(self.stats_path, lambda f: np.savez(f, **arrays))
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(BusNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

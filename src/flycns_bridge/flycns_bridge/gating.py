@@ -1,0 +1,144 @@
+"""Send gates of the FlyCNS bus: one definition, used by training, the evaluator and the ROS nodes.
+
+A gate decides, per control step, per limb and per direction, whether a packet is sent.
+
+Modes (``GateMode``):
+  * ``full``          -- always send (the FULL reference, and every method while p_min = 1).
+  * ``stochastic``    -- send iff ``u < p_eff`` with ``u = counter_rng.uniform(GATE_STREAM, seed,
+                         episode, step, limb, direction)``; this is the training distribution and
+                         the default for evaluation.
+  * ``deterministic`` -- send iff ``p_eff >= 0.5`` (no randomness at all).
+  * ``periodic``      -- a fixed schedule ``periodic_send(step, limb, direction, rate)``; the router
+                         logits are ignored.
+
+The effective send probability mixes in a floor used by the training curriculum:
+``p_eff = p_min + (1 - p_min) * sigmoid(logit)``; at deployment p_min is the value recorded in the
+policy manifest (0 for a finished FlyCNS/ASYM policy).
+
+Cost: every sent packet costs ``BITS_PER_PACKET`` (1028) logical bits, so the bits of one
+direction in one step are ``1028 * sum_i g_i``.
+
+All functions accept numpy arrays; ``gate_probability`` and ``bernoulli_log_prob`` also accept
+torch tensors (training needs gradients through them), using the same formula.
+"""
+from __future__ import annotations
+
+from enum import Enum
+
+import numpy as np
+
+from . import counter_rng
+from .bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction
+
+# Stream id of the gate draws in counter_rng.uniform(GATE_STREAM, seed, episode, step, limb, dir).
+# flycns_sim.randomness reserves streams 1..9 for the gates (the env's own streams are 100+).
+GATE_STREAM = 1
+
+
+class GateMode(str, Enum):
+    FULL = "full"
+    STOCHASTIC = "stochastic"
+    DETERMINISTIC = "deterministic"
+    PERIODIC = "periodic"
+
+
+def _sigmoid(x):
+    if isinstance(x, np.ndarray) or np.isscalar(x):
+        x = np.asarray(x, dtype=np.float64)
+        # numerically stable logistic for numpy
+        return np.where(x >= 0, 1.0 / (1.0 + np.exp(-np.abs(x))), np.exp(-np.abs(x)) / (1.0 + np.exp(-np.abs(x))))
+    return x.sigmoid()  # torch.Tensor
+
+
+def gate_probability(logit, p_min: float = 0.0):
+    """p_eff = p_min + (1 - p_min) * sigmoid(logit); numpy (float64) or torch (keeps dtype, grad)."""
+    return p_min + (1.0 - p_min) * _sigmoid(logit)
+
+
+def gate_uniforms(seed: int, episode_ids, steps, direction: int, num_limbs: int = NUM_LIMBS) -> np.ndarray:
+    """Counter-based uniforms for a batch: shape (B, num_limbs).
+
+    episode_ids, steps: (B,) integers (the step is the control step inside the episode).
+    The value for (seed, episode, step, limb, direction) never depends on the batch layout.
+    """
+    ep = np.asarray(episode_ids, dtype=np.int64).reshape(-1, 1)
+    st = np.asarray(steps, dtype=np.int64).reshape(-1, 1)
+    limbs = np.arange(num_limbs, dtype=np.int64).reshape(1, -1)
+    return counter_rng.uniform(GATE_STREAM, int(seed), ep, st, limbs, int(direction))
+
+
+def periodic_send(steps, limbs, direction: int, rate: float) -> np.ndarray:
+    """Fixed schedule: send when the phase-shifted counter ``step * rate + phi`` crosses an integer.
+
+    Over T steps each channel sends round(T * rate) packets (+-1), evenly spaced. The phase offset
+    ``phi(limb, direction) = ((limb + 0.5 * direction) / NUM_LIMBS) mod 1`` staggers the four limbs
+    (and interleaves the two directions) so packets do not all go out in the same step. Step 0
+    always sends, so a receiver never acts on the "never received" cache for long.
+    rate >= 1 sends every step; rate <= 0 sends only at step 0.
+    """
+    steps = np.asarray(steps, dtype=np.int64)
+    limbs = np.asarray(limbs, dtype=np.int64)
+    if rate >= 1.0:
+        return np.ones(np.broadcast(steps, limbs).shape, dtype=bool)
+    phi = np.mod((limbs + 0.5 * int(direction)) / NUM_LIMBS, 1.0)
+    now = np.floor((steps + 1) * rate + phi)
+    before = np.floor(steps * rate + phi)
+    return (now > before) | (steps == 0)
+
+
+def gate_decision(
+    mode: GateMode | str,
+    logit: np.ndarray | None,
+    *,
+    p_min: float = 0.0,
+    seed: int = 0,
+    episode_ids=None,
+    steps=None,
+    direction: int = Direction.ASCENDING,
+    rate: float = 1.0,
+    limbs=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Send decisions g (bool, (B, L)) and the effective probability p_eff (float64, (B, L)).
+
+    logit: (B, L) router logits (ignored by FULL and PERIODIC; may be None for them, then
+    episode_ids/steps give the batch shape). limbs: which limb index each column is (default
+    0..L-1) -- a single limb node passes its own index with L = 1.
+    For FULL and PERIODIC, p_eff is reported as 1 and as the schedule's g respectively.
+    """
+    mode = GateMode(mode)
+    steps_a = None if steps is None else np.asarray(steps, dtype=np.int64).reshape(-1, 1)
+    if logit is not None:
+        logit = np.asarray(logit, dtype=np.float64)
+        shape = logit.shape
+    else:
+        shape = (steps_a.shape[0], NUM_LIMBS if limbs is None else np.size(limbs))
+    if limbs is None:
+        limbs_a = np.arange(shape[1], dtype=np.int64).reshape(1, -1)
+    else:
+        limbs_a = np.asarray(limbs, dtype=np.int64).reshape(1, -1)
+    if mode is GateMode.FULL:
+        return np.ones(shape, dtype=bool), np.ones(shape)
+    if mode is GateMode.PERIODIC:
+        g = np.broadcast_to(periodic_send(steps_a, limbs_a, direction, rate), shape).copy()
+        return g, g.astype(np.float64)
+    p = gate_probability(logit, p_min)
+    if mode is GateMode.DETERMINISTIC:
+        return p >= 0.5, p
+    ep = np.asarray(episode_ids, dtype=np.int64).reshape(-1, 1)
+    u = counter_rng.uniform(GATE_STREAM, int(seed), ep, steps_a, limbs_a, int(direction))
+    return u < p, p
+
+
+def bernoulli_log_prob(g, p, eps: float = 1e-6):
+    """log P(g | p) for stored gate samples g in {0, 1}; numpy or torch (p clamped away from 0/1)."""
+    if isinstance(p, np.ndarray) or np.isscalar(p):
+        p = np.clip(p, eps, 1.0 - eps)
+        return np.where(g > 0.5, np.log(p), np.log1p(-p))
+    p = p.clamp(eps, 1.0 - eps)
+    g = g.to(p.dtype)
+    return g * p.log() + (1.0 - g) * (-p).log1p()
+
+
+def bits(g) -> np.ndarray:
+    """Logical bits sent in one step in one direction: 1028 * (number of packets), per batch row."""
+    return BITS_PER_PACKET * np.asarray(g, dtype=np.int64).sum(axis=-1)

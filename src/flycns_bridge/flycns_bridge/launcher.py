@@ -1,0 +1,270 @@
+"""Start, watch and stop a whole FlyCNS graph: sim, bus, four limbs and a coordinator (or central).
+
+Every node is its own process, started from its package's installed executable (as `ros2 run`
+would). The launcher waits for the bus to finish the run, then reads what the sim and the bus
+wrote and prints one JSON summary: tracking score, bits per step, latency, rejections.
+Ctrl-C, or any node dying, stops every process of the graph; nothing is left running.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import qos as qos_names
+from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
+from .policy import load_policy
+
+# package, executable: what `ros2 run` would start.
+EXECUTABLES = {
+    "sim": ("flycns_sim", "sim_node"),
+    "bus": ("flycns_bridge", "bus_node"),
+    "limb": ("flycns_limb", "limb_node"),
+    "coordinator": ("flycns_coordinator", "coordinator_node"),
+    "central": ("flycns_coordinator", "central_node"),
+    "recorder": ("flycns_bridge", "recorder"),
+}
+
+
+def find_executable(package: str, name: str) -> str:
+    """<prefix>/lib/<package>/<name> on AMENT_PREFIX_PATH, as `ros2 run` resolves it."""
+    for prefix in filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
+        path = pathlib.Path(prefix) / "lib" / package / name
+        if path.is_file() and os.access(path, os.X_OK):
+            return str(path)
+    raise FileNotFoundError(f"executable {name} of package {package} not found on AMENT_PREFIX_PATH: "
+                            "build the workspace (scripts/setup) and source .flycns_env")
+
+
+@dataclass
+class GraphConfig:
+    policy: pathlib.Path
+    out: pathlib.Path
+    timing: str = "lockstep"
+    commands: str = "official"
+    episodes: str = "0"
+    steps: int = 1000
+    seed: int = 0
+    noise: bool = True
+    record: pathlib.Path | None = None
+    record_all: bool = False
+    qos: str = "reliable"
+    qos_overrides: str = ""
+    hard_cap_bits: float = 0.0
+    timeout: float = 600.0
+    extra_params: dict[str, dict[str, str]] = field(default_factory=dict)
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen
+    log: pathlib.Path
+
+
+def _ros_args(node_name: str, params: dict[str, object]) -> list[str]:
+    args = ["--ros-args", "-r", f"__node:={node_name}"]
+    for key, value in params.items():
+        if isinstance(value, bool):
+            value = "true" if value else "false"
+        elif value == "":
+            value = "''"  # YAML for the empty string: rcl cannot parse "name:="
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+def node_specs(cfg: GraphConfig) -> list[tuple[str, str, dict[str, object]]]:
+    """(process name, role, parameters) of every node the graph needs."""
+    policy = load_policy(cfg.policy)
+    common = {"qos": cfg.qos, "qos_overrides": cfg.qos_overrides}
+    budget = float(policy.manifest.get("budget") or 0.0)
+    specs = [
+        ("bus", "bus", {**common, "timing": cfg.timing, "architecture": "modular" if policy.modular else "central",
+                        "episodes": cfg.episodes, "steps": cfg.steps, "budget_fraction": budget,
+                        "stats_path": str(cfg.out / "bus_stats.npz"), "recorder": cfg.record is not None}),
+        ("sim", "sim", {**common, "timing": cfg.timing, "command_source": cfg.commands, "steps": cfg.steps,
+                        "seed": cfg.seed, "noise": cfg.noise, "result_path": str(cfg.out / "sim_result.json"),
+                        "trace_path": str(cfg.out / "sim_trace.npz")}),
+    ]
+    if policy.modular:
+        cap = {"hard_cap_bits_per_step": cfg.hard_cap_bits}
+        specs += [(f"limb_{i}", "limb", {**common, **cap, "limb": i, "policy_dir": str(policy.folder)})
+                  for i in range(NUM_LIMBS)]
+        specs.append(("coordinator", "coordinator", {**common, **cap, "policy_dir": str(policy.folder)}))
+    else:
+        specs.append(("central", "central", {**common, "policy_dir": str(policy.folder)}))
+    if cfg.record is not None:
+        specs.append(("recorder", "recorder", {**common, "bag": str(cfg.record), "all": cfg.record_all,
+                                                "architecture": "modular" if policy.modular else "central"}))
+    for name, _, params in specs:
+        params.update(cfg.extra_params.get(name, {}))
+    return specs
+
+
+def _process_env(cfg: GraphConfig, name: str, params: dict[str, object]) -> dict[str, str]:
+    """The environment of one node: throttled topics need their own Fast DDS profile file."""
+    env = dict(os.environ)
+    overrides = qos_names.parse_overrides(str(params.get("qos_overrides", "")))
+    topics = {t: p for t, p in overrides.items()}
+    if qos_names.parse_profile(cfg.qos).bytes_per_second:
+        for i in range(NUM_LIMBS):
+            for leaf in ("ascending", "descending"):
+                topics.setdefault(f"/limb_{i}/{leaf}", cfg.qos)
+    env.update(qos_names.throttle_env(topics, cfg.out / f"fastdds_{name}.xml"))
+    return env
+
+
+def start(cfg: GraphConfig) -> list[Proc]:
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    (cfg.out / "logs").mkdir(exist_ok=True)
+    for stale in ("sim_result.json", "sim_trace.npz", "bus_stats.npz"):
+        (cfg.out / stale).unlink(missing_ok=True)
+    procs = []
+    for name, role, params in node_specs(cfg):
+        exe = find_executable(*EXECUTABLES[role])
+        log = cfg.out / "logs" / f"{name}.log"
+        with open(log, "wb") as f:
+            popen = subprocess.Popen([exe, *_ros_args(name, params)], stdout=f, stderr=subprocess.STDOUT,
+                                     env=_process_env(cfg, name, params), start_new_session=True)
+        procs.append(Proc(name, popen, log))
+    return procs
+
+
+def stop(procs: list[Proc], grace: float = 5.0) -> None:
+    """SIGINT every live process, then SIGKILL whatever has not exited after `grace` seconds."""
+    for p in procs:
+        if p.popen.poll() is None:
+            p.popen.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.popen.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            p.popen.kill()
+            p.popen.wait()
+
+
+def _tail(path: pathlib.Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+def run(cfg: GraphConfig) -> dict:
+    """Run the graph to completion; raise RuntimeError naming the node that failed."""
+    procs = start(cfg)
+    bus = next(p for p in procs if p.name == "bus")
+    t0 = time.monotonic()
+    try:
+        while bus.popen.poll() is None:
+            dead = [p for p in procs if p is not bus and p.popen.poll() is not None and p.popen.returncode != 0]
+            if dead:
+                p = dead[0]
+                raise RuntimeError(f"node {p.name} died (exit {p.popen.returncode}); its log ends:\n{_tail(p.log)}")
+            if time.monotonic() - t0 > cfg.timeout:
+                raise RuntimeError(f"the run did not finish within {cfg.timeout:.0f} s")
+            time.sleep(0.05)
+        if bus.popen.returncode != 0:
+            raise RuntimeError(f"the bus stopped the run (exit {bus.popen.returncode}):\n{_tail(bus.log)}")
+        # Let the other nodes see STOP and flush their files.
+        deadline = time.monotonic() + 10.0
+        while any(p.popen.poll() is None for p in procs) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        stop(procs)
+    summary = summarize(cfg.out)
+    summary["wall_s"] = round(time.monotonic() - t0, 2)
+    return summary
+
+
+def summarize(out: pathlib.Path) -> dict:
+    """One summary of a finished run from the files the sim and the bus wrote."""
+    results = json.loads((out / "sim_result.json").read_text())
+    stats = np.load(out / "bus_stats.npz")
+    steps = max(len(stats["step"]), 1)
+    bits = stats["bits"]
+    summary = {
+        "episodes": [r["episode"] for r in results],
+        "S": float(np.mean([r["S"] for r in results])),
+        "S_per_episode": [round(r["S"], 4) for r in results],
+        "falls": int(sum(1 for r in results if not r["completed"])),
+        "R_v": float(np.nanmean([r["R_v"] for r in results])),
+        "NS_pct": float(np.nanmean([r["NS_pct"] for r in results])),
+        "bits_per_step": float(bits.sum() / steps),
+        "bits_up_per_step": float(bits[:, 0].sum() / steps),
+        "bits_down_per_step": float(bits[:, 1].sum() / steps),
+        "bits_fraction_of_full": float(bits.sum() / steps / FULL_BITS_PER_STEP),
+        "wire_bytes_per_step": float(stats["wire_bytes"].sum() / steps),
+        "steps": int(len(stats["step"])),
+        "rejected": int(stats["rejected"].sum()),
+        "refused_over_budget": int(stats["refused_over_budget"].sum()),
+        "missed_deadline": int(stats["missed_deadline"].sum()),
+        "reject_reasons": [str(r) for r in stats["reasons"]],
+    }
+    for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_commands"):
+        values = [r[key] for r in results if key in r]
+        if values:
+            summary[key] = float(np.max(values) if key.endswith(("max", "p99")) or key == "missed_commands"
+                                 else np.median(values))
+    return summary
+
+
+def default_policy(root: pathlib.Path) -> pathlib.Path:
+    """The shipped default: FlyCNS at budget 0.25 once it exists, else FULL."""
+    for name in ("flycns_b025", "full"):
+        if (root / "policies" / name / "manifest.json").is_file():
+            return root / "policies" / name
+    raise FileNotFoundError(f"no shipped policy under {root / 'policies'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
+    ap = argparse.ArgumentParser(prog="start_graph", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", type=pathlib.Path, help="policy folder (default: the shipped default)")
+    ap.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--commands", choices=("official", "scripted", "cmd_vel"), default="official")
+    ap.add_argument("--episodes", default="0", help="episode (reset) ids, e.g. 0-7")
+    ap.add_argument("--steps", type=int, default=1000, help="control steps per episode")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-noise", action="store_true", help="observation noise off")
+    ap.add_argument("--record", type=pathlib.Path, help="record a bag into this new folder")
+    ap.add_argument("--record-all", action="store_true", help="record every topic, not only the bus")
+    ap.add_argument("--qos", default="reliable", help="reliable | best_effort | throttled_<bytes/s>")
+    ap.add_argument("--qos-overrides", default="", help="/topic=profile,... per-topic profiles")
+    ap.add_argument("--hard-cap-bits", type=float, default=0.0, help="hard budget cap, bits/step (0 = off)")
+    ap.add_argument("--out", type=pathlib.Path, default=root / "runs" / "graph", help="run folder")
+    ap.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+    a = ap.parse_args(argv)
+    try:
+        qos_names.parse_profile(a.qos)
+        qos_names.parse_overrides(a.qos_overrides)
+        cfg = GraphConfig(policy=a.policy or default_policy(root), out=a.out, timing=a.timing, commands=a.commands,
+                          episodes=a.episodes, steps=a.steps, seed=a.seed, noise=not a.no_noise, record=a.record,
+                          record_all=a.record_all, qos=a.qos, qos_overrides=a.qos_overrides,
+                          hard_cap_bits=a.hard_cap_bits, timeout=a.timeout)
+        print(f"[start_graph] {cfg.policy.name}: {cfg.timing}, {cfg.commands} commands, episodes {cfg.episodes}, "
+              f"{cfg.steps} steps; logs in {cfg.out / 'logs'}", file=sys.stderr)
+        summary = run(cfg)
+    except KeyboardInterrupt:
+        print("[start_graph] interrupted: every node was stopped", file=sys.stderr)
+        return 130
+    except (RuntimeError, FileNotFoundError, ValueError) as exc:
+        print(f"[start_graph] failed: {exc}", file=sys.stderr)
+        return 1
+    summary["policy"] = str(cfg.policy)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,110 @@
+"""Metering of the bus traffic: logical bits, packets and wire bytes per step and direction.
+
+The bus node feeds it every packet it sees on the eight bus topics; `scripts/audit` feeds it the
+packets of a recorded bag. Both therefore count with the same rules:
+  * a packet is counted only if the codec accepts it (validate) and it is neither a duplicate
+    nor older than the last packet accepted on its channel (SequenceGuard); refused packets are
+    counted as rejected, with their reason;
+  * logical bits are 1028 per counted packet; wire bytes are the packet's serialized CDR size.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+from . import codec
+from .bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction
+
+
+@dataclass
+class StepStats:
+    """The traffic of one control step."""
+
+    episode: int
+    step: int
+    bits: list[int] = field(default_factory=lambda: [0, 0])  # [ascending, descending]
+    packets: list[int] = field(default_factory=lambda: [0, 0])
+    wire_bytes: list[int] = field(default_factory=lambda: [0, 0])
+    sent_mask: list[int] = field(default_factory=lambda: [0, 0])  # bit i = limb i
+    rejected: int = 0
+    refused_over_budget: int = 0
+    missed_deadline: int = 0
+
+    @property
+    def total_bits(self) -> int:
+        return self.bits[0] + self.bits[1]
+
+
+@dataclass
+class Totals:
+    steps: int = 0
+    bits: list[int] = field(default_factory=lambda: [0, 0])
+    packets: int = 0
+    wire_bytes: int = 0
+    rejected: int = 0
+    refused_over_budget: int = 0
+    missed_deadline: int = 0
+
+    @property
+    def mean_bits_per_step(self) -> float:
+        return (self.bits[0] + self.bits[1]) / self.steps if self.steps else 0.0
+
+
+class BusMeter:
+    """Counts packets into open steps, keyed by (episode, step), and closes steps into totals."""
+
+    def __init__(self) -> None:
+        self.open: dict[tuple[int, int], StepStats] = {}
+        self.totals = Totals()
+        self.reasons: Counter[str] = Counter()
+        self._guards = {(d, i): codec.SequenceGuard() for d in Direction for i in range(NUM_LIMBS)}
+        self._unassigned_rejections = 0
+
+    def stats(self, episode: int, step: int) -> StepStats:
+        return self.open.setdefault((episode, step), StepStats(episode, step))
+
+    def packet(self, msg: Any, direction: Direction, limb: int, wire_bytes: int,
+               late: bool = False) -> codec.Rejection | None:
+        """Count one packet seen on the topic of (`direction`, `limb`); return why it was refused."""
+        rejection = codec.validate(msg, expected_limb=limb, expected_direction=direction)
+        guard = self._guards[(direction, limb)]
+        if rejection is None:
+            rejection = guard.check(int(msg.episode), int(msg.step))
+        if rejection is not None:
+            self.reasons[rejection.reason.value] += 1
+            key = (int(msg.episode), int(msg.step))
+            if key in self.open:
+                self.open[key].rejected += 1
+            else:
+                self._unassigned_rejections += 1
+            return rejection
+        guard.accept(int(msg.episode), int(msg.step))
+        s = self.stats(int(msg.episode), int(msg.step))
+        d = int(direction)
+        s.bits[d] += BITS_PER_PACKET
+        s.packets[d] += 1
+        s.wire_bytes[d] += int(wire_bytes)
+        s.sent_mask[d] |= 1 << limb
+        s.missed_deadline += int(late)
+        return None
+
+    def close(self, episode: int, step: int) -> StepStats:
+        """Remove a step from the open set and add it to the totals."""
+        s = self.open.pop((episode, step), None) or StepStats(episode, step)
+        s.rejected += self._unassigned_rejections
+        self._unassigned_rejections = 0
+        t = self.totals
+        t.steps += 1
+        for d in (0, 1):
+            t.bits[d] += s.bits[d]
+        t.packets += s.packets[0] + s.packets[1]
+        t.wire_bytes += s.wire_bytes[0] + s.wire_bytes[1]
+        t.rejected += s.rejected
+        t.refused_over_budget += s.refused_over_budget
+        t.missed_deadline += s.missed_deadline
+        return s
+
+    def new_episode(self) -> None:
+        for guard in self._guards.values():
+            guard.reset()

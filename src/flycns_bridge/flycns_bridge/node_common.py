@@ -1,0 +1,122 @@
+"""Small pieces every FlyCNS ROS node shares: parameters, QoS by name, stamps, acks, readiness.
+
+Imported only by the ROS nodes (it needs rclpy); the logic they wrap lives in ROS-free modules.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Any, Callable
+
+import rclpy
+from rclpy.node import Node
+
+from . import qos as qos_names
+
+SLOT_TOPIC = "/bus/slot"
+ACK_TOPIC = "/bus/ack"
+STATS_TOPIC = "/bus/stats"
+
+
+def limb_topic(limb: int, leaf: str) -> str:
+    """/limb_<i>/<leaf>: state, command, ascending, descending."""
+    return f"/limb_{limb}/{leaf}"
+
+
+def param(node: Node, name: str, default: Any, description: str = "") -> Any:
+    """Declare a parameter and return its value, converted to the type of `default`.
+
+    Dynamic typing lets `-p episodes:=3` (which YAML reads as an integer) set a string
+    parameter; a value that does not convert raises ValueError naming the parameter.
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    value = node.declare_parameter(
+        name, default, ParameterDescriptor(description=description, dynamic_typing=True)).value
+    if isinstance(default, bool):
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        if not isinstance(value, bool):
+            raise ValueError(f"parameter {name}={value!r} is not a boolean")
+        return value
+    try:
+        return type(default)(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"parameter {name}={value!r} is not a {type(default).__name__}") from None
+
+
+class QosChooser:
+    """QoS by name: the node's `qos` parameter, overridden per topic by `qos_overrides`."""
+
+    def __init__(self, node: Node) -> None:
+        self.default = param(node, "qos", qos_names.DEFAULT_PROFILE,
+                             "QoS profile of the bus topics: reliable | best_effort | throttled_<B/s>")
+        self.overrides = qos_names.parse_overrides(
+            param(node, "qos_overrides", "", "per-topic profiles: /topic=profile,/topic=profile"))
+        qos_names.parse_profile(self.default)
+
+    def __call__(self, topic: str):
+        return qos_names.qos_profile(self.overrides.get(topic, self.default))
+
+
+def control_qos():
+    """Slots and acks must never be lost, whatever the data topics use."""
+    return qos_names.qos_profile("reliable")
+
+
+def stamp(node: Node, header) -> None:
+    header.stamp = node.get_clock().now().to_msg()
+
+
+def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], None], period: float = 0.05) -> None:
+    """Call `callback` once `ready()` holds: now, or by polling every `period` seconds."""
+    if ready():
+        callback()
+        return
+
+    def retry() -> None:
+        node.destroy_timer(timer)
+        when_ready(node, ready, callback, period)
+
+    timer = node.create_timer(period, retry)
+
+
+def when_matched(node: Node, publishers: list, callback: Callable[[], None]) -> None:
+    """Call `callback` once every publisher has a matched subscription.
+
+    Reliable but volatile topics drop what is published before a reader matches, so a node
+    reports itself ready only when its readers can hear it.
+    """
+    when_ready(node, lambda: all(pub.get_subscription_count() > 0 for pub in publishers), callback)
+
+
+def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Run a node with the events executor until it asks to stop or is interrupted.
+
+    A node that cannot start (bad parameter, missing policy) raises from its constructor:
+    the message is printed and the process exits with status 2, without a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_factory()
+        except Exception as exc:  # bad parameter, missing or corrupt policy, unusable folder
+            print(f"[flycns] cannot start: {exc}", file=sys.stderr)
+            return 2
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+        return int(getattr(node, "exit_code", 0))
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

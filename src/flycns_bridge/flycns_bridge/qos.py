@@ -1,0 +1,141 @@
+"""Named QoS profiles for the FlyCNS topics, including bandwidth-throttled ones.
+
+Profile names, selectable per node (parameter `qos`) or per topic (`qos_overrides`):
+  reliable            RELIABLE, KEEP_LAST(depth 64), VOLATILE  (default: lockstep needs every packet)
+  best_effort         BEST_EFFORT, KEEP_LAST(depth 8)
+  throttled_<BPS>     reliable, published through a Fast DDS flow controller that lets at most
+                      BPS bytes per second onto the wire (e.g. throttled_20000)
+
+A throttle is not expressible in rclpy QoS: Fast DDS reads it from an XML profile file named by
+FASTRTPS_DEFAULT_PROFILES_FILE, and its writers must publish asynchronously. `throttle_env`
+writes that file for the throttled topics of one process and returns the environment to start
+that process with (see TOOLCHAIN.md: the profile name is the ROS topic name).
+"""
+from __future__ import annotations
+
+import pathlib
+import re
+from dataclasses import dataclass
+from xml.sax.saxutils import escape
+
+DEFAULT_PROFILE = "reliable"
+# A period short enough that a 20 ms control step sees a smooth rate, long enough that one
+# period's allowance still holds a whole packet plus RTPS overhead (TOOLCHAIN.md).
+THROTTLE_PERIOD_MS = 100
+MIN_BYTES_PER_PERIOD = 400
+_THROTTLED = re.compile(r"^throttled_(\d+)$")
+
+
+@dataclass(frozen=True)
+class ProfileSpec:
+    name: str
+    reliable: bool
+    depth: int
+    bytes_per_second: int | None = None  # set for throttled profiles
+
+    @property
+    def bytes_per_period(self) -> int | None:
+        if self.bytes_per_second is None:
+            return None
+        return self.bytes_per_second * THROTTLE_PERIOD_MS // 1000
+
+
+def parse_profile(name: str) -> ProfileSpec:
+    """The spec of a named profile; ValueError names the accepted forms."""
+    if name == "reliable":
+        return ProfileSpec(name, reliable=True, depth=64)
+    if name == "best_effort":
+        return ProfileSpec(name, reliable=False, depth=8)
+    match = _THROTTLED.match(name)
+    if match:
+        spec = ProfileSpec(name, reliable=True, depth=64, bytes_per_second=int(match.group(1)))
+        if spec.bytes_per_period < MIN_BYTES_PER_PERIOD:
+            raise ValueError(
+                f"QoS profile {name!r}: {spec.bytes_per_period} B per {THROTTLE_PERIOD_MS} ms period "
+                f"cannot carry one packet; use at least "
+                f"throttled_{MIN_BYTES_PER_PERIOD * 1000 // THROTTLE_PERIOD_MS}"
+            )
+        return spec
+    raise ValueError(
+        f"unknown QoS profile {name!r}: use 'reliable', 'best_effort' or 'throttled_<bytes per second>'"
+    )
+
+
+def qos_profile(name: str):
+    """The rclpy QoSProfile of a named profile (a throttle also needs `throttle_env`)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    spec = parse_profile(name)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def parse_overrides(text: str) -> dict[str, str]:
+    """Per-topic profiles from "topic=profile,topic=profile" (each profile checked)."""
+    out: dict[str, str] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        topic, sep, profile = item.partition("=")
+        if not sep or not topic.startswith("/"):
+            raise ValueError(f"QoS override {item!r} is not '/topic=profile'")
+        parse_profile(profile)
+        out[topic] = profile
+    return out
+
+
+def fastdds_xml(throttled_topics: dict[str, str]) -> str:
+    """A Fast DDS profiles document with one flow controller per throttled topic."""
+    controllers, writers = [], []
+    for i, (topic, profile) in enumerate(sorted(throttled_topics.items())):
+        spec = parse_profile(profile)
+        if spec.bytes_per_second is None:
+            continue
+        name = f"flycns_throttle_{i}"
+        controllers.append(
+            "        <flow_controller_descriptor>\n"
+            f"          <name>{name}</name>\n"
+            "          <scheduler>FIFO</scheduler>\n"
+            f"          <max_bytes_per_period>{spec.bytes_per_period}</max_bytes_per_period>\n"
+            f"          <period_ms>{THROTTLE_PERIOD_MS}</period_ms>\n"
+            "        </flow_controller_descriptor>\n"
+        )
+        writers.append(
+            f'  <data_writer profile_name="{escape(topic)}">\n'
+            "    <qos>\n"
+            "      <publishMode>\n"
+            "        <kind>ASYNCHRONOUS</kind>\n"
+            f"        <flow_controller_name>{name}</flow_controller_name>\n"
+            "      </publishMode>\n"
+            "    </qos>\n"
+            "  </data_writer>\n"
+        )
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">\n'
+        '  <participant profile_name="flycns_participant" is_default_profile="true">\n'
+        "    <rtps>\n"
+        "      <flow_controller_descriptor_list>\n"
+        + "".join(controllers)
+        + "      </flow_controller_descriptor_list>\n"
+        "    </rtps>\n"
+        "  </participant>\n" + "".join(writers) + "</profiles>\n"
+    )
+
+
+def throttle_env(throttled_topics: dict[str, str], xml_path: str | pathlib.Path) -> dict[str, str]:
+    """Write the XML for the throttled topics of one process; return the env vars it needs.
+
+    Empty when no topic is throttled, so an unthrottled process keeps synchronous publishing.
+    """
+    throttled = {t: p for t, p in throttled_topics.items() if parse_profile(p).bytes_per_second}
+    if not throttled:
+        return {}
+    path = pathlib.Path(xml_path)
+    path.write_text(fastdds_xml(throttled))
+    return {
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(path),
+        "RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS",
+    }

@@ -1,0 +1,89 @@
+"""Central node: the Central baseline as one process, for comparison with the bus.
+
+It reads all four /limb_i/state and /body/state of a step, merges them back into the 48-vector
+(flycns_sim.observation.merge_observation, the one definition of the split), runs the central
+actor and publishes the four /limb_i/command. It sends nothing on the bus.
+"""
+from __future__ import annotations
+
+import numpy as np
+from flycns_msgs.msg import BodyState, BusSlot, LimbCommand, LimbState, SlotAck
+from rclpy.node import Node
+
+from flycns_bridge import state_msgs
+from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
+from flycns_bridge.node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    stamp,
+    when_matched,
+)
+from flycns_bridge.policy import load_policy
+from flycns_sim.observation import merge_observation
+
+
+class CentralNode(Node):
+    def __init__(self) -> None:
+        super().__init__("central")
+        policy = load_policy(param(self, "policy_dir", "", "exported policy folder (method central)"))
+        self.agent = policy.central_agent()
+        qos = QosChooser(self)
+        self.pub_cmd = [self.create_publisher(LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
+                        for i in range(NUM_LIMBS)]
+        for i in range(NUM_LIMBS):
+            self.create_subscription(LimbState, limb_topic(i, "state"), self.on_limb, qos(limb_topic(i, "state")))
+        self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
+        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.episode: int | None = None
+        self.limbs: dict[int, LimbState] = {}
+        self.body: BodyState | None = None
+        self.finished = False
+        self.get_logger().info(f"central actor ready from {policy.folder}")
+
+    def on_slot(self, slot: BusSlot) -> None:
+        if slot.phase == BusSlot.PHASE_EPISODE_START:
+            self.episode = int(slot.episode)
+            self.agent.reset(self.episode)
+            self.limbs, self.body = {}, None
+            ack = SlotAck(role=SlotAck.ROLE_CENTRAL, episode=self.episode, step=int(slot.step),
+                          phase=BusSlot.PHASE_EPISODE_START)
+            when_matched(self, self.pub_cmd + [self.pub_ack], lambda: self.pub_ack.publish(ack))
+        elif slot.phase == BusSlot.PHASE_STOP:
+            self.finished = True
+
+    def on_limb(self, msg: LimbState) -> None:
+        if msg.episode == self.episode:
+            self.limbs[int(msg.limb)] = msg
+            self._try_act()
+
+    def on_body(self, msg: BodyState) -> None:
+        if msg.episode == self.episode:
+            self.body = msg
+            self._try_act()
+
+    def _try_act(self) -> None:
+        body = self.body
+        if body is None or len(self.limbs) < NUM_LIMBS or any(m.step != body.step for m in self.limbs.values()):
+            return
+        limb = np.stack([state_msgs.limb_obs(self.limbs[i]) for i in range(NUM_LIMBS)])
+        action = self.agent.act(merge_observation(limb, state_msgs.global_obs(body)))
+        for i in range(NUM_LIMBS):
+            cmd = LimbCommand(episode=self.episode, step=int(body.step), limb=i)
+            stamp(self, cmd.header)
+            cmd.action = action[i * JOINTS_PER_LIMB:(i + 1) * JOINTS_PER_LIMB].astype(np.float32)
+            self.pub_cmd[i].publish(cmd)
+        self.limbs, self.body = {}, None
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(CentralNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,141 @@
+"""Coordinator node: the global controller of the FlyCNS bus.
+
+Keeps the four ascending caches from /limb_i/ascending; when the bus closes the ascending slot
+(/bus/slot DESCEND) it takes the packets the slot says were sent, computes h^G from /body/state,
+and sends each limb's descending message on /limb_i/descending if that limb's gate sends.
+The step logic is flycns_bridge.agents.CoordinatorAgent; this file is wiring.
+"""
+from __future__ import annotations
+
+from flycns_msgs.msg import BodyState, BusPacket, BusSlot, SlotAck
+from rclpy.node import Node
+
+from flycns_bridge import codec, state_msgs
+from flycns_bridge.budget import ChannelBudget
+from flycns_bridge.bus_spec import NUM_LIMBS, Direction
+from flycns_bridge.node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    stamp,
+    when_matched,
+)
+from flycns_bridge.policy import load_policy
+
+
+class CoordinatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("coordinator")
+        policy = load_policy(param(self, "policy_dir", "", "exported policy folder"))
+        cap = float(param(self, "hard_cap_bits_per_step", 0.0,
+                          "total bus budget enforced as a hard cap, bits/step (0 = off)"))
+        self.agent = policy.coordinator_agent()
+        self.budgets = [ChannelBudget(cap) for _ in range(NUM_LIMBS)]
+        qos = QosChooser(self)
+        self.pub_down = []
+        for i in range(NUM_LIMBS):
+            up, down = limb_topic(i, "ascending"), limb_topic(i, "descending")
+            self.pub_down.append(self.create_publisher(BusPacket, down, qos(down)))
+            self.create_subscription(BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up))
+        self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
+        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
+        self.episode: int | None = None
+        self.body: BodyState | None = None
+        self.pending: dict[int, codec.Packet] = {}
+        self.slot: BusSlot | None = None
+        self.rejected = 0
+        self.finished = False
+        self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
+
+    def on_slot(self, slot: BusSlot) -> None:
+        if slot.phase == BusSlot.PHASE_EPISODE_START:
+            self.episode = int(slot.episode)
+            self.agent.reset(self.episode)
+            for guard, budget in zip(self.seq_guards, self.budgets):
+                guard.reset()
+                budget.reset()
+            self.body, self.pending, self.slot = None, {}, None
+            when_matched(self, self.pub_down + [self.pub_ack],
+                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, int(slot.step), 0, 0))
+        elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
+            self.slot = slot
+            self._try_coordinate()
+        elif slot.phase == BusSlot.PHASE_STOP:
+            self.finished = True
+
+    def on_body(self, msg: BodyState) -> None:
+        if msg.episode != self.episode:
+            self._reject(f"body state of episode {msg.episode} while running {self.episode}")
+            return
+        self.body = msg
+        self._try_coordinate()
+
+    def on_ascending(self, limb: int, msg: BusPacket) -> None:
+        rejection = codec.validate(msg, expected_limb=limb, expected_direction=Direction.ASCENDING)
+        if rejection is None:
+            rejection = self.seq_guards[limb].check(int(msg.episode), int(msg.step), self.episode)
+        if rejection is None and self.body is not None and int(msg.step) > int(self.body.step) + 1:
+            rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
+                                        f"step {int(msg.step)} while at step {int(self.body.step)}")
+        if rejection is not None:
+            self._reject(f"ascending packet on limb {limb} refused: {rejection}")
+            return
+        self.seq_guards[limb].accept(int(msg.episode), int(msg.step))
+        self.pending[limb] = codec.decode(msg)
+        self._try_coordinate()
+
+    def _try_coordinate(self) -> None:
+        slot, body = self.slot, self.body
+        if slot is None or body is None or body.step != slot.step:
+            return
+        step = int(slot.step)
+        if slot.wait_for_sent:
+            # Lockstep: exactly the packets the bus saw sent in this slot, once all are here.
+            expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
+            if any(i not in self.pending or self.pending[i].step != step for i in expected):
+                return
+            fresh = {i: self.pending[i].payload for i in expected}
+        else:
+            # Realtime: whatever arrived by the deadline; a late packet is used now.
+            fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
+        self.pending = {i: p for i, p in self.pending.items() if p.step > step}
+        self.slot = None
+        self.agent.receive_ascending(fresh)
+        msgs, send, _ = self.agent.coordinate(state_msgs.global_obs(body), step)
+        sent = refused = 0
+        for i in range(NUM_LIMBS):
+            admitted = self.budgets[i].admit(bool(send[i]))
+            if send[i] and not admitted:
+                refused |= 1 << i
+            if admitted:
+                packet = codec.encode(BusPacket, msgs[i], episode=self.episode, step=step, limb=i,
+                                      direction=Direction.DESCENDING)
+                stamp(self, packet.header)
+                self.pub_down[i].publish(packet)
+                sent |= 1 << i
+        self._ack(BusSlot.PHASE_DESCEND, step, sent, refused)
+
+    def _reject(self, why: str) -> None:
+        self.rejected += 1
+        self.get_logger().warning(why, throttle_duration_sec=1.0)
+
+    def _ack(self, phase: int, step: int, sent_mask: int, refused_mask: int) -> None:
+        ack = SlotAck(role=SlotAck.ROLE_COORDINATOR, episode=self.episode or 0, step=step, phase=phase,
+                      sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected)
+        stamp(self, ack.header)
+        self.rejected = 0
+        self.pub_ack.publish(ack)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(CoordinatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,150 @@
+"""Limb node: one Go1 leg's controller on the FlyCNS bus.
+
+Each control step: its state arrives (/limb_i/state) -> ascend (encoder, message, gate; the
+packet goes on /limb_i/ascending only if the gate sends) -> ack the ascend phase -> when the
+bus closes the descending slot (/bus/slot ACT) take the descending packet if one was sent ->
+act -> /limb_i/command. The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
+"""
+from __future__ import annotations
+
+import numpy as np
+from flycns_msgs.msg import BusPacket, BusSlot, LimbCommand, LimbState, SlotAck
+from rclpy.node import Node
+
+from flycns_bridge import codec, state_msgs
+from flycns_bridge.budget import ChannelBudget
+from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
+from flycns_bridge.node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    stamp,
+    when_matched,
+)
+from flycns_bridge.policy import load_policy
+
+
+class LimbNode(Node):
+    def __init__(self) -> None:
+        super().__init__("limb")
+        self.limb = int(param(self, "limb", 0, "limb index 0..3 = FR, FL, RR, RL"))
+        if not 0 <= self.limb < NUM_LIMBS:
+            raise ValueError(f"parameter limb={self.limb} outside 0..{NUM_LIMBS - 1}")
+        policy = load_policy(param(self, "policy_dir", "", "exported policy folder"))
+        cap = float(param(self, "hard_cap_bits_per_step", 0.0,
+                          "total bus budget enforced as a hard cap, bits/step (0 = off)"))
+        self.agent = policy.limb_agent(self.limb)
+        self.budget = ChannelBudget(cap)
+        self.home = np.asarray(policy.manifest.get("home_joints", np.zeros(12)), np.float32)
+        self.home = self.home.reshape(NUM_LIMBS, 3)[self.limb]
+        self.action_scale = float(policy.manifest.get("action_scale", 0.5))
+        qos = QosChooser(self)
+        i = self.limb
+        self.pub_up = self.create_publisher(BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
+        self.pub_cmd = self.create_publisher(LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
+        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.create_subscription(LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")))
+        self.create_subscription(BusPacket, limb_topic(i, "descending"), self.on_descending,
+                                 qos(limb_topic(i, "descending")))
+        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+        self.guard = codec.SequenceGuard()
+        self.episode: int | None = None
+        self.step: int | None = None  # the step this limb has ascended for
+        self.pending_down: codec.Packet | None = None
+        self.act_slot: BusSlot | None = None
+        self.rejected = 0
+        self.finished = False
+        self.get_logger().info(f"limb {i} ({LIMB_NAMES[i]}) ready, policy {policy.method} from {policy.folder}")
+
+    # -- bus slots ---------------------------------------------------------------------------
+    def on_slot(self, slot: BusSlot) -> None:
+        if slot.phase == BusSlot.PHASE_EPISODE_START:
+            self.episode, self.step = int(slot.episode), None
+            self.agent.reset(self.episode)
+            self.budget.reset()
+            self.guard.reset()
+            self.pending_down, self.act_slot = None, None
+            when_matched(self, [self.pub_up, self.pub_cmd, self.pub_ack],
+                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, int(slot.step), 0, 0))
+        elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
+            self.act_slot = slot
+            self._try_act()
+        elif slot.phase == BusSlot.PHASE_STOP:
+            self.finished = True
+
+    # -- data ----------------------------------------------------------------------------------
+    def on_state(self, msg: LimbState) -> None:
+        if msg.limb != self.limb or msg.episode != self.episode:
+            self._reject(f"state for limb {msg.limb} episode {msg.episode}")
+            return
+        step = int(msg.step)
+        payload, send, _ = self.agent.ascend(state_msgs.limb_obs(msg), step)
+        wanted, send = send, self.budget.admit(send)
+        refused = (1 << self.limb) if wanted and not send else 0
+        if send:
+            packet = codec.encode(BusPacket, payload, episode=self.episode, step=step, limb=self.limb,
+                                  direction=Direction.ASCENDING)
+            stamp(self, packet.header)
+            self.pub_up.publish(packet)
+        self.step = step
+        self._ack(BusSlot.PHASE_ASCEND, step, (1 << self.limb) if send else 0, refused)
+        self._try_act()
+
+    def on_descending(self, msg: BusPacket) -> None:
+        rejection = codec.validate(msg, expected_limb=self.limb, expected_direction=Direction.DESCENDING)
+        if rejection is None:
+            current = self.step if self.step is not None else -1
+            rejection = self.guard.check(int(msg.episode), int(msg.step), self.episode)
+            if rejection is None and int(msg.step) > current + 1:
+                rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
+                                            f"step {int(msg.step)} while at step {current}")
+        if rejection is not None:
+            self._reject(f"descending packet refused: {rejection}")
+            return
+        self.guard.accept(int(msg.episode), int(msg.step))
+        self.pending_down = codec.decode(msg)
+        self._try_act()
+
+    def _try_act(self) -> None:
+        slot = self.act_slot
+        if slot is None or self.step is None or slot.step != self.step:
+            return
+        expected = bool(slot.sent_mask >> self.limb & 1)
+        fresh = self.pending_down is not None and self.pending_down.step == self.step
+        if slot.wait_for_sent and expected and not fresh:
+            return  # the packet is on its way: the slot says it was sent
+        packet = self.pending_down
+        if slot.wait_for_sent and not expected:
+            packet = None
+        self.agent.receive_descending(None if packet is None else packet.payload)
+        self.pending_down, self.act_slot = None, None
+        action = self.agent.act()
+        cmd = LimbCommand(episode=self.episode, step=self.step, limb=self.limb)
+        stamp(self, cmd.header)
+        cmd.action = action.astype(np.float32)
+        cmd.position_target = (self.home + self.action_scale * action).astype(np.float32)
+        self.pub_cmd.publish(cmd)
+
+    # -- reporting -------------------------------------------------------------------------------
+    def _reject(self, why: str) -> None:
+        self.rejected += 1
+        self.get_logger().warning(why, throttle_duration_sec=1.0)
+
+    def _ack(self, phase: int, step: int, sent_mask: int, refused_mask: int) -> None:
+        ack = SlotAck(role=SlotAck.ROLE_LIMB, limb=self.limb, episode=self.episode or 0, step=step,
+                      phase=phase, sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected)
+        stamp(self, ack.header)
+        self.rejected = 0
+        self.pub_ack.publish(ack)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(LimbNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,19 @@
+# A node's report that it finished its part of a slot (/bus/ack). A zero-payload
+# acknowledgement: it stands in for the passage of time and counts no logical bits.
+
+uint8 ROLE_SIM=0
+uint8 ROLE_LIMB=1
+uint8 ROLE_COORDINATOR=2
+uint8 ROLE_CENTRAL=3
+uint8 ROLE_RECORDER=4
+
+std_msgs/Header header
+uint8 role
+uint8 limb             # for ROLE_LIMB: which limb
+uint32 episode
+uint32 step
+uint8 phase            # the BusSlot phase that was completed
+uint8 sent_mask        # packets this node sent in that phase (bit i = limb i)
+uint8 refused_mask     # sends refused by the hard budget cap in that phase
+uint32 rejected        # bad packets this node refused since its last ack
+bool episode_over      # sim only: the episode ended at this step (fall or time limit)

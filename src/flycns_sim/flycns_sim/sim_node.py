@@ -1,0 +1,223 @@
+"""Sim node: one Go1 of the flycns_sim environment, playing the robot on the bus.
+
+Publishes per control step /limb_i/state (local wiring to each limb), /body/state (to the
+coordinator), /joint_states, /odom (ground truth) and /clock; applies /limb_i/command.
+Commands come from the official generator, the scripted schedule, or /cmd_vel (clamped to the
+trained range, with a warning). Timing follows the bus (/bus/slot):
+  lockstep  state(0) on SENSE(0), then each step as soon as the four commands of the step are in;
+  realtime  each SENSE(k) tick steps with the newest commands (a missing one counts as a miss).
+Each finished episode's metrics (flycns_sim.evaluation.EpisodeRecorder, as in the in-process
+evaluator) go to `result_path` (JSON) and its per-step trace to `trace_path` (npz).
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+from flycns_msgs.msg import BodyState, BusSlot, LimbCommand, LimbState, SlotAck
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from flycns_bridge import state_msgs
+from flycns_bridge.files import atomic_write
+from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
+from flycns_bridge.node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    stamp,
+    when_matched,
+)
+from flycns_sim.episode import EpisodeRecorder, episode_env
+from flycns_sim.observation import split_observation
+
+COMMAND_SOURCES = ("official", "scripted", "cmd_vel")
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim")
+        self.source = param(self, "command_source", "official", "official | scripted | cmd_vel")
+        if self.source not in COMMAND_SOURCES:
+            raise ValueError(f"command_source {self.source!r} is not one of {COMMAND_SOURCES}")
+        self.steps = int(param(self, "steps", 1000, "control steps per episode"))
+        self.seed = int(param(self, "seed", 0, "environment seed"))
+        noise = bool(param(self, "noise", True, "observation noise as in training (Playground default)"))
+        self.realtime = param(self, "timing", "lockstep", "lockstep | realtime") == "realtime"
+        self.result_path = param(self, "result_path", "", "JSON file for per-episode metrics")
+        self.trace_path = param(self, "trace_path", "", "npz file for per-step traces")
+        qos = QosChooser(self)
+        self.env = episode_env(self.source, noise=noise, seed=self.seed)
+        self.cmd_range = np.asarray(self.env.config.command_a, dtype=np.float64)
+
+        self.pub_limb = [self.create_publisher(LimbState, limb_topic(i, "state"), qos(limb_topic(i, "state")))
+                         for i in range(NUM_LIMBS)]
+        self.pub_body = self.create_publisher(BodyState, "/body/state", qos("/body/state"))
+        self.pub_joints = self.create_publisher(JointState, "/joint_states", 10)
+        self.pub_odom = self.create_publisher(Odometry, "/odom", 10)
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        for i in range(NUM_LIMBS):
+            self.create_subscription(LimbCommand, limb_topic(i, "command"),
+                                     lambda m, i=i: self.on_command(i, m), qos(limb_topic(i, "command")))
+        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+        self.create_subscription(Twist, "/cmd_vel", self.on_cmd_vel, 10)
+        m = self.env.model
+        self.joint_names = [m.joint(j).name for j in range(1, m.njnt)]
+
+        self.episode: int | None = None
+        self.t = 0
+        self.actions = np.zeros((NUM_LIMBS, JOINTS_PER_LIMB), np.float32)
+        self.have = np.zeros(NUM_LIMBS, dtype=bool)
+        self.state_time = 0.0
+        self.cmd_vel: np.ndarray | None = None
+        self.recorder: EpisodeRecorder | None = None
+        self.results: list[dict] = []
+        self.traces: dict[str, np.ndarray] = {}
+        self.latency_ms: list[float] = []
+        self.misses = 0
+        self.finished = False
+        self.get_logger().info(f"sim ready: {self.source} commands, {self.steps} steps per episode, "
+                               f"{'realtime' if self.realtime else 'lockstep'}")
+
+    # -- bus slots -----------------------------------------------------------------------------
+    def on_slot(self, slot: BusSlot) -> None:
+        if slot.phase == BusSlot.PHASE_EPISODE_START:
+            self.episode, self.t = int(slot.episode), 0
+            self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
+            self.have[:] = False
+            self.actions[:] = 0.0
+            when_matched(self, self.pub_limb + [self.pub_body, self.pub_ack],
+                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, 0, False))
+        elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
+            if slot.step == 0:
+                self._publish_state()
+            elif self.realtime and slot.step == self.t + 1:
+                self.misses += int(NUM_LIMBS - self.have.sum())
+                self._advance()
+        elif slot.phase == BusSlot.PHASE_STOP:
+            self._flush()
+            self.finished = True
+
+    # -- commands ------------------------------------------------------------------------------
+    def on_command(self, limb: int, msg: LimbCommand) -> None:
+        if msg.episode != self.episode or msg.step != self.t or msg.limb != limb:
+            self.get_logger().warning(
+                f"command for limb {msg.limb} episode {msg.episode} step {msg.step} ignored "
+                f"(at limb {limb}, episode {self.episode}, step {self.t})", throttle_duration_sec=1.0)
+            return
+        self.actions[limb] = np.asarray(msg.action, np.float32)
+        if not self.have[limb]:
+            self.latency_ms.append((time.perf_counter() - self.state_time) * 1e3)
+        self.have[limb] = True
+        if not self.realtime and self.have.all():
+            self._advance()
+
+    def on_cmd_vel(self, msg: Twist) -> None:
+        if self.source != "cmd_vel":
+            return
+        wanted = np.array([msg.linear.x, msg.linear.y, msg.angular.z])
+        clamped = np.clip(np.nan_to_num(wanted, nan=0.0), -self.cmd_range, self.cmd_range)
+        if not np.array_equal(clamped, wanted):
+            self.get_logger().warning(f"/cmd_vel {wanted.round(3).tolist()} outside the trained range "
+                                      f"+-{self.cmd_range.tolist()}: using {clamped.round(3).tolist()}",
+                                      throttle_duration_sec=2.0)
+        self.cmd_vel = clamped
+
+    # -- stepping ------------------------------------------------------------------------------
+    def _advance(self) -> None:
+        self.recorder.step(self.actions.reshape(1, -1))
+        self.t += 1
+        self.have[:] = False
+        if self.t >= self.steps:
+            self._finish_episode()
+            return
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        if self.source == "cmd_vel" and self.cmd_vel is not None:
+            self.env.set_command(self.cmd_vel.reshape(1, 3))
+        obs = self.recorder.observe(self.t)["state"]
+        limb, glob = split_observation(obs[0])
+        now = self.get_clock().now().to_msg()
+        for i in range(NUM_LIMBS):
+            msg = state_msgs.fill_limb_state(LimbState(episode=self.episode, step=self.t, limb=i), limb[i])
+            msg.header.stamp = now
+            self.pub_limb[i].publish(msg)
+        body = state_msgs.fill_body_state(BodyState(episode=self.episode, step=self.t), glob)
+        body.header.stamp = now
+        self.state_time = time.perf_counter()
+        self.pub_body.publish(body)
+        self._ack(BusSlot.PHASE_SENSE, self.t, False)
+        self._publish_ground_truth()
+
+    def _publish_ground_truth(self) -> None:
+        d = self.env.data[0]
+        sim_time = self.t * self.env.config.ctrl_dt
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = int(sim_time), int(round((sim_time % 1) * 1e9))
+        self.pub_clock.publish(clock)
+        joints = JointState(name=self.joint_names)
+        stamp(self, joints.header)
+        joints.position, joints.velocity = d.qpos[7:].tolist(), d.qvel[6:].tolist()
+        joints.effort = d.actuator_force.tolist()
+        self.pub_joints.publish(joints)
+        odom = Odometry()
+        odom.header.stamp = joints.header.stamp
+        odom.header.frame_id, odom.child_frame_id = "odom", "base"
+        p, q = odom.pose.pose.position, odom.pose.pose.orientation
+        p.x, p.y, p.z = d.qpos[0:3].tolist()
+        q.w, q.x, q.y, q.z = d.qpos[3:7].tolist()
+        lin, ang = odom.twist.twist.linear, odom.twist.twist.angular
+        lin.x, lin.y, lin.z = self.recorder.base_linvel_local().tolist()
+        ang.x, ang.y, ang.z = d.qvel[3:6].tolist()  # free joint angular velocity is in the body frame
+        self.pub_odom.publish(odom)
+
+    def _finish_episode(self) -> None:
+        result = self.recorder.finish()
+        result.update(episode=self.episode, command_source=self.source, steps=self.steps,
+                      realtime=self.realtime, missed_commands=self.misses)
+        if self.latency_ms:
+            lat = np.asarray(self.latency_ms)
+            result.update(latency_ms_p50=float(np.percentile(lat, 50)), latency_ms_p99=float(np.percentile(lat, 99)),
+                          latency_ms_max=float(lat.max()))
+        self.results.append(result)
+        for key, value in self.recorder.trace().items():
+            self.traces[f"episode_{self.episode}/{key}"] = value
+        self.latency_ms, self.misses = [], 0
+        self.get_logger().info(f"episode {self.episode} done: S {result['S']:.3f}, "
+                               f"{'fell' if not result['completed'] else 'no fall'}")
+        self._flush()
+        self._ack(BusSlot.PHASE_SENSE, self.t, True)
+
+    def _flush(self) -> None:
+        # Write to a temporary name and rename, so a reader never sees half a file.
+        if self.result_path:
+            atomic_write(self.result_path, lambda f: f.write(json.dumps(self.results, indent=1).encode()))
+        if self.trace_path and self.traces:
+            atomic_write(self.trace_path, lambda f: np.savez(f, **self.traces))
+
+    def _ack(self, phase: int, step: int, episode_over: bool) -> None:
+        ack = SlotAck(role=SlotAck.ROLE_SIM, episode=self.episode or 0, step=step, phase=phase,
+                      episode_over=episode_over)
+        stamp(self, ack.header)
+        self.pub_ack.publish(ack)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
