@@ -49,6 +49,10 @@ class GateSpec:
 def _torch():
     import torch  # deferred: flycns_bridge imports without torch for the codec and bus tools
 
+    # Batch-1 calls of small networks gain nothing from intra-op threads, and two threads
+    # collapse (about 10x slower) as soon as another process holds a core (TOOLCHAIN.md).
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
     return torch
 
 

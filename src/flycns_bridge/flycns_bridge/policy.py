@@ -69,9 +69,9 @@ class Policy:
 
 
 def _gate_specs(manifest: dict, method: str, where: pathlib.Path) -> tuple[GateSpec, GateSpec]:
-    gate = manifest.get("gate", {})
+    gate = manifest.get("gates", {})
     if not isinstance(gate, dict):
-        raise PolicyError(f"{where}: 'gate' must be an object, got {type(gate).__name__}")
+        raise PolicyError(f"{where}: 'gates' must be an object, got {type(gate).__name__}")
     mode = gate.get("mode", "full" if method in ("full", "central") else None)
     try:
         mode = GateMode(mode)

@@ -39,9 +39,6 @@ class LimbNode(Node):
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
         self.agent = policy.limb_agent(self.limb)
         self.budget = ChannelBudget(cap)
-        self.home = np.asarray(policy.manifest.get("home_joints", np.zeros(12)), np.float32)
-        self.home = self.home.reshape(NUM_LIMBS, 3)[self.limb]
-        self.action_scale = float(policy.manifest.get("action_scale", 0.5))
         qos = QosChooser(self)
         i = self.limb
         self.pub_up = self.create_publisher(BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
@@ -126,7 +123,6 @@ class LimbNode(Node):
         cmd = LimbCommand(episode=self.episode, step=self.step, limb=self.limb)
         stamp(self, cmd.header)
         cmd.action = action.astype(np.float32)
-        cmd.position_target = (self.home + self.action_scale * action).astype(np.float32)
         self.pub_cmd.publish(cmd)
 
     # -- reporting -------------------------------------------------------------------------------

@@ -5,5 +5,5 @@ std_msgs/Header header
 uint32 episode
 uint32 step
 uint8 limb                   # 0..3 = FR, FL, RR, RL
-float32[3] action            # raw policy action; the sim clips it to [-1, 1] if configured
-float32[3] position_target   # home + action_scale * action (rad), for observers and drivers
+float32[3] action   # policy action; the sim clips it to [-1, 1] and drives the joints to the
+                    # position target home + 0.5 * action (rad), Kp 35, Kd 0.5 (flycns_sim config)

@@ -84,8 +84,9 @@ class EpisodeRecorder:
         return self._linvel[row]
 
     def trajectory(self) -> dict[str, np.ndarray]:
-        """Per-step logs stacked to (R, T, ...), plus the initial pose of each reset."""
+        """Per-step logs stacked to (R, T, ...) (controller info as "info_<key>"), and initial poses."""
         traj = {key: np.stack(values, axis=1) for key, values in self._log.items()}
+        traj.update({f"info_{key}": np.stack(values, axis=1) for key, values in self._extra.items()})
         traj["initial_xy"], traj["initial_yaw"] = self.initial_xy, self.initial_yaw
         return traj
 

@@ -1,0 +1,124 @@
+"""One control step of the FlyCNS bus, batched: the single definition of the causal order.
+
+    limb ascend -> ascending gates -> ascending cache update -> coordinator on the cached
+    messages -> descending gates -> descending cache update -> limb act
+
+``bus_step`` takes the limb and coordinator either as the training modules (model.LimbModule /
+CoordinatorModule) or as the exported TorchScript artifacts (same method names and signatures),
+so training, the in-process evaluator and (per node) the ROS graph run the same logic.
+
+Gate decisions are supplied by callables ``logits (B,4) -> g (B,4) float {0,1}``:
+  * ``SampledGates`` draws them with flycns_bridge.gating.gate_decision (rollouts, evaluation);
+  * ``StoredGates`` returns gates recorded in a rollout (PPO re-evaluation: never resampled).
+
+A single ROS node runs its slice of the same sequence (see policies/README.md, "Bus step"):
+  limb i:       h, m_up, l_up = limb.ascend(o_i, [i]); g = gate_decision(mode, l_up[:, None],
+                limbs=[i], direction=ASCENDING, ...); publish m_up iff g
+  coordinator:  update_cache with the packets received this step; coordinate(...);
+                g = gate_decision(mode, logit_down, direction=DESCENDING, ...); publish per limb
+  limb i:       update_cache with the descending packet (if any); a = limb.act(h, m_bar, age)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from flycns_bridge import gating
+from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS, Direction
+from flycns_bridge.message_cache import AGE_CAP, update_cache
+
+
+@dataclass
+class GateConfig:
+    """How gates are decided. mode: full | stochastic | deterministic | periodic (gating.GateMode)."""
+
+    mode: str = "full"
+    p_min: float = 0.0
+    seed: int = 0
+    rate_up: float = 1.0  # periodic only
+    rate_down: float = 1.0  # periodic only
+
+    def to_dict(self) -> dict:
+        return dict(mode=self.mode, p_min=self.p_min, seed=self.seed, rate_up=self.rate_up, rate_down=self.rate_down)
+
+
+@dataclass
+class BusState:
+    """Receiver-side caches (torch, float32): coordinator's ascending, limbs' descending."""
+
+    up_msg: torch.Tensor  # (B, 4, 32)
+    up_age: torch.Tensor  # (B, 4)
+    down_msg: torch.Tensor  # (B, 4, 32)
+    down_age: torch.Tensor  # (B, 4)
+
+    @staticmethod
+    def initial(batch: int) -> "BusState":
+        z = lambda: torch.zeros(batch, NUM_LIMBS, PAYLOAD_FLOATS)
+        a = lambda: torch.full((batch, NUM_LIMBS), AGE_CAP)
+        return BusState(z(), a(), z(), a())
+
+    def reset_rows(self, done: torch.Tensor) -> None:
+        """Episode start for the rows with done=True (in place)."""
+        for t, v in ((self.up_msg, 0.0), (self.up_age, AGE_CAP), (self.down_msg, 0.0), (self.down_age, AGE_CAP)):
+            t[done] = v
+
+    def detached(self) -> "BusState":
+        return BusState(self.up_msg.detach(), self.up_age.detach(), self.down_msg.detach(), self.down_age.detach())
+
+    def index(self, idx) -> "BusState":
+        return BusState(self.up_msg[idx], self.up_age[idx], self.down_msg[idx], self.down_age[idx])
+
+
+GateFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+class SampledGates:
+    """Draw gates for one direction from gating.gate_decision (counter-based in stochastic mode)."""
+
+    def __init__(self, cfg: GateConfig, direction: Direction, episode_ids: np.ndarray, steps: np.ndarray):
+        self.cfg, self.direction, self.episode_ids, self.steps = cfg, direction, episode_ids, steps
+
+    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
+        rate = self.cfg.rate_up if self.direction == Direction.ASCENDING else self.cfg.rate_down
+        g, _ = gating.gate_decision(
+            self.cfg.mode, logits.detach().double().numpy(), p_min=self.cfg.p_min, seed=self.cfg.seed,
+            episode_ids=self.episode_ids, steps=self.steps, direction=self.direction, rate=rate,
+        )
+        return torch.from_numpy(g.astype(np.float32))
+
+
+class StoredGates:
+    def __init__(self, g: torch.Tensor):
+        self.g = g
+
+    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
+        return self.g
+
+
+@dataclass
+class BusOut:
+    action_mean: torch.Tensor  # (B, 12)
+    logit_up: torch.Tensor  # (B, 4)
+    logit_down: torch.Tensor  # (B, 4)
+    g_up: torch.Tensor  # (B, 4) float {0,1}
+    g_down: torch.Tensor  # (B, 4)
+    state: BusState  # caches after this step
+
+
+def bus_step(limb, coordinator, limb_obs: torch.Tensor, global_obs: torch.Tensor, state: BusState,
+             gate_up: GateFn, gate_down: GateFn) -> BusOut:
+    """One batched control step; limb_obs (B,4,9), global_obs (B,12) raw observations."""
+    b = limb_obs.shape[0]
+    limb_id = torch.arange(NUM_LIMBS).repeat(b)
+    h, m_up, l_up = limb.ascend(limb_obs.reshape(b * NUM_LIMBS, -1), limb_id)
+    m_up, l_up = m_up.reshape(b, NUM_LIMBS, -1), l_up.reshape(b, NUM_LIMBS)
+    g_up = gate_up(l_up)  # ascending gates FIRST ...
+    up_msg, up_age = update_cache(state.up_msg, state.up_age, m_up, g_up)
+    _, m_down, l_down = coordinator.coordinate(global_obs, up_msg, up_age)  # ... on the updated cache
+    g_down = gate_down(l_down)
+    down_msg, down_age = update_cache(state.down_msg, state.down_age, m_down, g_down)
+    a = limb.act(h, down_msg.reshape(b * NUM_LIMBS, -1), down_age.reshape(b * NUM_LIMBS))
+    return BusOut(a.reshape(b, NUM_LIMBS * 3), l_up, l_down, g_up, g_down, BusState(up_msg, up_age, down_msg, down_age))

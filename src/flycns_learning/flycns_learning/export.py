@@ -1,0 +1,59 @@
+"""Export a trained policy to a policy folder: TorchScript artifacts + manifest.json.
+
+    policies/<name>/manifest.json
+    policies/<name>/central.pt                       (method central)
+    policies/<name>/limb.pt, coordinator.pt          (modular methods)
+    policies/<name>/checkpoint.pt                    (optional: small resumable checkpoint)
+
+The artifacts take raw observations (normalizers inside). See policies/README.md for the contract.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import pathlib
+import subprocess
+import time
+
+import torch
+
+from flycns_bridge.bus_spec import BITS_PER_PACKET, FULL_BITS_PER_STEP, NUM_LIMBS, PAYLOAD_FLOATS
+from flycns_bridge.message_cache import AGE_CAP
+from flycns_sim.observation import GLOBAL_OBS_DIM, LIMB_OBS_DIM, PRIVILEGED_DIM, STATE_DIM
+
+from .model import Policy
+
+
+def source_commit() -> str | None:
+    try:
+        repo = pathlib.Path(__file__).resolve().parents[3]
+        out = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or None
+    except Exception:
+        return None
+
+
+def script_modules(policy: Policy) -> dict[str, torch.jit.ScriptModule]:
+    policy.sync_normalizers()
+    if policy.kind == "central":
+        return {"central.pt": torch.jit.script(copy.deepcopy(policy.central).eval())}
+    return {"limb.pt": torch.jit.script(copy.deepcopy(policy.limb).eval()),
+            "coordinator.pt": torch.jit.script(copy.deepcopy(policy.coordinator).eval())}
+
+
+def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict) -> pathlib.Path:
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, mod in script_modules(policy).items():
+        mod.save(str(out / name))
+    dims = dict(state=STATE_DIM, privileged=PRIVILEGED_DIM, limb_obs=LIMB_OBS_DIM, global_obs=GLOBAL_OBS_DIM,
+                num_limbs=NUM_LIMBS, payload_floats=PAYLOAD_FLOATS, bits_per_packet=BITS_PER_PACKET,
+                full_bits_per_step=FULL_BITS_PER_STEP, age_cap=AGE_CAP)
+    if policy.kind == "modular":
+        dims.update(H=policy.dims.h, HG=policy.dims.hg)
+    full = dict(dims=dims, source_commit=source_commit(), torch_version=torch.__version__,
+                exported_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                artifacts=sorted(p.name for p in out.glob("*.pt")))
+    full.update(manifest)
+    (out / "manifest.json").write_text(json.dumps(full, indent=1, default=str))
+    return out

@@ -1,0 +1,198 @@
+"""Networks of the FlyCNS policies (paper §III-B/C) and the running observation normalizers.
+
+Every exported module takes RAW observations (as the env produces them): the normalizer
+statistics are buffers inside the module. ``LimbModule`` and ``CoordinatorModule`` have exactly
+the TorchScript methods of the export contract (see policies/README.md):
+
+    LimbModule.ascend(limb_obs (B,9), limb_id (B,) int64) -> (h (B,H), msg_up (B,32), logit_up (B,))
+    LimbModule.act(h (B,H), msg_down (B,32), age_down (B,) raw steps) -> action mean (B,3)
+    CoordinatorModule.coordinate(global_obs (B,12), msg_up (B,4,32), age_up (B,4))
+        -> (h_g (B,HG), msg_down (B,4,32), logit_down (B,4))
+    CentralActor.forward(state (B,48)) -> action mean (B,12)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import torch
+from torch import nn
+
+from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS
+from flycns_bridge.message_cache import AGE_CAP
+from flycns_sim.observation import GLOBAL_OBS_DIM, LIMB_OBS_DIM, PRIVILEGED_DIM, STATE_DIM, split_observation
+
+NORM_CLIP = 10.0
+
+
+def mlp(sizes: list[int], out_act: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or out_act:
+            layers.append(nn.ELU())
+    return nn.Sequential(*layers)
+
+
+class RunningNorm(nn.Module):
+    """Running mean/variance (parallel Welford merge of batch moments), as buffers."""
+
+    def __init__(self, dim: int, eps: float = 1e-4):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.tensor(eps, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1]).double()
+        b_mean, b_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        tot = self.count + n
+        delta = b_mean - self.mean.double()
+        new_mean = self.mean.double() + delta * n / tot
+        m2 = self.var.double() * self.count + b_var * n + delta.pow(2) * self.count * n / tot
+        self.mean.copy_(new_mean.float())
+        self.var.copy_((m2 / tot).float())
+        self.count.copy_(tot)
+
+    def std(self) -> torch.Tensor:
+        return (self.var + 1e-8).sqrt()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) / self.std()).clamp(-NORM_CLIP, NORM_CLIP)
+
+
+@dataclass
+class ModularDims:
+    limb_hidden: int = 256
+    h: int = 128  # H: limb representation h_i^L
+    coord_hidden: int = 256
+    hg: int = 256  # HG: coordinator representation h^G
+    router_hidden: int = 64
+    motor_hidden: tuple[int, int] = (256, 128)
+    router_init_bias: float = 3.0  # sigmoid(3) = 0.95: routers start near "always send"
+
+
+class LimbModule(nn.Module):
+    """Shared limb encoder E, ascending message head M_up, ascending router R_up, motor head pi_A."""
+
+    def __init__(self, dims: ModularDims = ModularDims()):
+        super().__init__()
+        self.register_buffer("obs_mean", torch.zeros(NUM_LIMBS, LIMB_OBS_DIM))
+        self.register_buffer("obs_std", torch.ones(NUM_LIMBS, LIMB_OBS_DIM))
+        self.norm_clip, self.age_cap, self.num_limbs = float(NORM_CLIP), float(AGE_CAP), int(NUM_LIMBS)
+        self.encoder = mlp([LIMB_OBS_DIM + NUM_LIMBS, dims.limb_hidden, dims.h], out_act=True)
+        self.msg_up = nn.Linear(dims.h, PAYLOAD_FLOATS)
+        self.router_up = mlp([dims.h, dims.router_hidden, 1])
+        nn.init.constant_(self.router_up[-1].bias, dims.router_init_bias)
+        self.motor = mlp([dims.h + PAYLOAD_FLOATS + 1, *dims.motor_hidden, 3])
+        self.motor[-1].weight.data.mul_(0.1)  # small initial actions (scratch training)
+
+    def forward(self, limb_obs: torch.Tensor, limb_id: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.ascend(limb_obs, limb_id)
+
+    @torch.jit.export
+    def ascend(self, limb_obs: torch.Tensor, limb_id: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        x = ((limb_obs - self.obs_mean[limb_id]) / self.obs_std[limb_id]).clamp(-self.norm_clip, self.norm_clip)
+        e = torch.nn.functional.one_hot(limb_id, self.num_limbs).to(x.dtype)
+        h = self.encoder(torch.cat([x, e], dim=-1))
+        # tanh keeps packet payloads bounded, whatever the cache holds
+        return h, torch.tanh(self.msg_up(h)), self.router_up(h).squeeze(-1)
+
+    @torch.jit.export
+    def act(self, h: torch.Tensor, msg_down: torch.Tensor, age_down: torch.Tensor) -> torch.Tensor:
+        age = age_down.clamp(max=self.age_cap) / self.age_cap  # = message_cache.encode_age
+        return torch.tanh(self.motor(torch.cat([h, msg_down, age.unsqueeze(-1)], dim=-1)))
+
+
+class CoordinatorModule(nn.Module):
+    """Coordinator F, descending message heads M_down (4 x 32), descending router R_down([h^G, e_i])."""
+
+    def __init__(self, dims: ModularDims = ModularDims()):
+        super().__init__()
+        self.register_buffer("obs_mean", torch.zeros(GLOBAL_OBS_DIM))
+        self.register_buffer("obs_std", torch.ones(GLOBAL_OBS_DIM))
+        self.norm_clip, self.age_cap, self.num_limbs, self.payload = float(NORM_CLIP), float(AGE_CAP), int(NUM_LIMBS), int(PAYLOAD_FLOATS)
+        self.trunk = mlp([GLOBAL_OBS_DIM + NUM_LIMBS * (PAYLOAD_FLOATS + 1), dims.coord_hidden, dims.hg], out_act=True)
+        self.msg_down = nn.Linear(dims.hg, NUM_LIMBS * PAYLOAD_FLOATS)
+        self.router_down = mlp([dims.hg + NUM_LIMBS, dims.router_hidden, 1])
+        nn.init.constant_(self.router_down[-1].bias, dims.router_init_bias)
+        self.register_buffer("limb_onehot", torch.eye(NUM_LIMBS))
+
+    def forward(self, global_obs: torch.Tensor, msg_up: torch.Tensor, age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.coordinate(global_obs, msg_up, age_up)
+
+    @torch.jit.export
+    def coordinate(self, global_obs: torch.Tensor, msg_up: torch.Tensor, age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        b = global_obs.shape[0]
+        x = ((global_obs - self.obs_mean) / self.obs_std).clamp(-self.norm_clip, self.norm_clip)
+        age = age_up.clamp(max=self.age_cap) / self.age_cap
+        hg = self.trunk(torch.cat([x, msg_up.reshape(b, -1), age], dim=-1))
+        m_down = torch.tanh(self.msg_down(hg)).reshape(b, self.num_limbs, self.payload)
+        hg4 = hg.unsqueeze(1).expand(b, self.num_limbs, hg.shape[-1])
+        e = self.limb_onehot.unsqueeze(0).expand(b, self.num_limbs, self.num_limbs)
+        logit_down = self.router_down(torch.cat([hg4, e], dim=-1)).squeeze(-1)
+        return hg, m_down, logit_down
+
+
+class CentralActor(nn.Module):
+    """The centralized reference: forward(state (B,48) raw) -> action mean (B,12)."""
+
+    def __init__(self, hidden: tuple[int, ...] = (512, 256, 128)):
+        super().__init__()
+        self.register_buffer("obs_mean", torch.zeros(STATE_DIM))
+        self.register_buffer("obs_std", torch.ones(STATE_DIM))
+        self.norm_clip = float(NORM_CLIP)
+        self.net = mlp([STATE_DIM, *hidden, 12])
+        self.net[-1].weight.data.mul_(0.1)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        x = ((state - self.obs_mean) / self.obs_std).clamp(-self.norm_clip, self.norm_clip)
+        return torch.tanh(self.net(x))
+
+
+class Critic(nn.Module):
+    """Privileged critic V(privileged obs (B,123)), with its own running normalizer."""
+
+    def __init__(self, hidden: tuple[int, ...] = (512, 256, 128)):
+        super().__init__()
+        self.norm = RunningNorm(PRIVILEGED_DIM)
+        self.net = mlp([PRIVILEGED_DIM, *hidden, 1])
+
+    def forward(self, priv: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(priv)).squeeze(-1)
+
+
+class Policy(nn.Module):
+    """Actor (central or modular) + learned log-std + the one 48-dim state normalizer.
+
+    The state normalizer's statistics are copied, split with flycns_sim.observation.split_observation
+    (the one definition of the split), into the exported modules' buffers by sync_normalizers().
+    """
+
+    def __init__(self, kind: str, init_std: float, dims: ModularDims = ModularDims()):
+        super().__init__()
+        assert kind in ("central", "modular")
+        self.kind = kind
+        self.state_norm = RunningNorm(STATE_DIM)
+        self.log_std = nn.Parameter(torch.full((12,), float(torch.log(torch.tensor(init_std)))))
+        if kind == "central":
+            self.central = CentralActor()
+        else:
+            self.dims = dims
+            self.limb = LimbModule(dims)
+            self.coordinator = CoordinatorModule(dims)
+
+    @torch.no_grad()
+    def sync_normalizers(self) -> None:
+        mean, std = self.state_norm.mean, self.state_norm.std()
+        if self.kind == "central":
+            self.central.obs_mean.copy_(mean)
+            self.central.obs_std.copy_(std)
+            return
+        lm, gm = split_observation(mean)
+        ls, gs = split_observation(std)
+        self.limb.obs_mean.copy_(lm)
+        self.limb.obs_std.copy_(ls)
+        self.coordinator.obs_mean.copy_(gm)
+        self.coordinator.obs_std.copy_(gs)

@@ -1,0 +1,282 @@
+"""Training driver: config, the iteration loop, CSV logs, checkpoints and exact resume.
+
+Resume is exact at iteration boundaries: a checkpoint holds the parameters, Adam state,
+normalizers, lambda, the torch generator state (action noise, minibatch shuffles), the bus
+caches and the environment's full state (``env.get_state()`` / ``env.set_state()``; every random
+draw of the env is counter-based, so its state is just arrays). Same config + seed -> same run.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import pathlib
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
+
+from .bus import BusState
+from .dagger import DaggerConfig, run_dagger
+from .model import Critic, Policy
+from .ppo import METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, dual_ascent, ppo_update
+
+
+@dataclass
+class TrainConfig:
+    method: str = "full"
+    budget: float = 1.0
+    seed: int = 0
+    total_steps: int = 5_000_000  # env interactions of the PPO phase
+    out_dir: str = "runs/full"
+    init_checkpoint: str | None = None  # warm start (e.g. a FULL checkpoint for gated methods)
+    dagger: bool = False  # path "distill+ppo" when True (or when init_checkpoint comes from one)
+    dagger_cfg: DaggerConfig = field(default_factory=DaggerConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    checkpoint_every_s: float = 120.0
+    torch_threads: int = 1  # rollout: the physics threads use the cores; two torch threads collapse then
+    update_threads: int = 2  # PPO update: the physics is idle, so both cores are ours (1 if the machine is shared)
+    env_threads: int = 2
+    noise_level: float = 1.0
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        d = dict(d)
+        d["dagger_cfg"] = DaggerConfig(**d.get("dagger_cfg", {}))
+        d["ppo"] = PPOConfig(**d.get("ppo", {}))
+        comm = dict(d.get("comm", {}))
+        if "p_bio" in comm:
+            comm["p_bio"] = tuple(comm["p_bio"])
+        d["comm"] = CommConfig(**comm)
+        return TrainConfig(**d)
+
+
+def default_config(method: str, budget: float = 1.0, **kw) -> TrainConfig:
+    """Per-method defaults (the choices documented in policies/README.md)."""
+    assert method in METHODS, method
+    comm = CommConfig(method=method, budget=budget if method in ("asym", "flycns") else 1.0,
+                      prior_beta=0.01 if method == "flycns" else 0.0)
+    cfg = TrainConfig(method=method, budget=comm.budget, comm=comm, **kw)
+    return cfg
+
+
+def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = None):
+    from flycns_sim.config import Go1EnvConfig
+    from flycns_sim.env import Go1JoystickEnv
+
+    return Go1JoystickEnv(num_envs or cfg.ppo.num_envs, config=Go1EnvConfig(noise_level=cfg.noise_level),
+                          seed=cfg.seed if seed is None else seed, num_threads=cfg.env_threads)
+
+
+def snapshot_env(env) -> dict:
+    """The environment's full state: env.get_state() if it has one, else every numpy array attribute
+    plus each MjData's full integration state (mj_getState with mjSTATE_INTEGRATION, which includes
+    the solver warm start), so stepping after restore_env is bit-identical."""
+    if hasattr(env, "get_state"):
+        return dict(custom=env.get_state())
+    import copy
+
+    import mujoco
+
+    arrays = {k: v.copy() for k, v in vars(env).items() if isinstance(v, np.ndarray)}
+    obs = copy.deepcopy(getattr(env, "_obs", None))
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    phys = []
+    for m, d in zip(env._models, env._datas):
+        s = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, s, spec)
+        phys.append(s)
+    return dict(arrays=arrays, obs=obs, phys=phys)
+
+
+def restore_env(env, snap: dict | None) -> None:
+    if snap is None:
+        return
+    if "custom" in snap:
+        env.set_state(snap["custom"])
+        return
+    import mujoco
+
+    for k, v in snap["arrays"].items():
+        getattr(env, k)[...] = v
+    env._obs = snap["obs"]
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    for m, d, s in zip(env._models, env._datas, snap["phys"]):
+        mujoco.mj_setState(m, d, s, spec)
+        mujoco.mj_forward(m, d)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, env_factory=None, log=print):
+        self.cfg, self.log = cfg, log
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        kind = "central" if cfg.method == "central" else "modular"
+        self.policy = Policy(kind, cfg.ppo.init_std)
+        self.critic = Critic()
+        self.ac = ActorCritic(self.policy, self.critic, cfg.comm)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.env = (env_factory or (lambda: make_env(cfg)))()
+        self.lam = cfg.comm.lambda_init
+        self.iteration, self.env_steps, self.wall = 0, 0, 0.0
+        self.history: dict = dict(path="scratch", interactions_pretrain=0, wall_pretrain_s=0.0, parent=None)
+        if cfg.init_checkpoint:
+            self._warm_start(cfg.init_checkpoint)
+        self.opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.critic.parameters()), lr=cfg.ppo.lr)
+        self.obs = self.env.reset()
+        n = self.obs["state"].shape[0]
+        self.bus = BusState.initial(n) if kind == "modular" else None
+        self.ep_steps = self._initial_ep_steps(n)
+        self.out = pathlib.Path(cfg.out_dir)
+        self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
+
+    def _initial_ep_steps(self, n):
+        ids = getattr(self.env, "episode_ids", None)
+        steps = getattr(self.env, "step_in_episode", None)
+        ids = np.arange(n) if ids is None else np.array(ids)
+        steps = np.zeros(n, dtype=np.int64) if steps is None else np.array(steps)
+        return ids, steps
+
+    def _warm_start(self, path: str) -> None:
+        ck = torch.load(path, weights_only=False)
+        missing, unexpected = self.policy.load_state_dict(ck["policy"], strict=False)
+        assert not unexpected, unexpected
+        self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
+        if "critic" in ck and ck.get("critic_trained", True):
+            self.critic.load_state_dict(ck["critic"])
+        h = ck.get("history", {})
+        self.history = dict(path=h.get("path", "scratch"),
+                            interactions_pretrain=h.get("interactions_pretrain", 0) + ck.get("env_steps", 0),
+                            wall_pretrain_s=h.get("wall_pretrain_s", 0.0) + ck.get("wall", 0.0), parent=str(path))
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        env_state = snapshot_env(self.env)
+        return dict(config=asdict(self.cfg), policy=self.policy.state_dict(), critic=self.critic.state_dict(),
+                    opt=self.opt.state_dict(), lam=self.lam, iteration=self.iteration, env_steps=self.env_steps,
+                    wall=self.wall, gen=self.gen.get_state(), env_state=env_state, obs=self.obs,
+                    bus=None if self.bus is None else dataclasses.astuple(self.bus), ep_steps=self.ep_steps,
+                    history=self.history, tracker=self.tracker,
+                    critic_trained=self.iteration > self.cfg.ppo.critic_warmup_iters, torch_version=torch.__version__)
+
+    def load_state_dict(self, ck: dict) -> None:
+        self.policy.load_state_dict(ck["policy"])
+        self.critic.load_state_dict(ck["critic"])
+        self.opt.load_state_dict(ck["opt"])
+        self.lam, self.iteration, self.env_steps, self.wall = ck["lam"], ck["iteration"], ck["env_steps"], ck["wall"]
+        self.gen.set_state(ck["gen"])
+        restore_env(self.env, ck["env_state"])
+        self.tracker = ck["tracker"]
+        self.obs = ck["obs"]
+        self.bus = None if ck["bus"] is None else BusState(*ck["bus"])
+        self.ep_steps = ck["ep_steps"]
+        self.history = ck["history"]
+
+    def save(self, name: str = "checkpoint.pt") -> pathlib.Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        tmp = self.out / (name + ".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, self.out / name)  # atomic: a kill mid-save leaves the previous checkpoint
+        return self.out / name
+
+    def try_resume(self) -> bool:
+        p = self.out / "checkpoint.pt"
+        if not p.exists():
+            return False
+        self.load_state_dict(torch.load(p, weights_only=False))
+        self.log(f"resumed from {p} at iteration {self.iteration}, {self.env_steps} env steps")
+        return True
+
+    # ---- training ----------------------------------------------------------------------------
+    @property
+    def steps_per_iter(self) -> int:
+        return self.obs["state"].shape[0] * self.cfg.ppo.unroll
+
+    @property
+    def total_iterations(self) -> int:
+        return max(1, self.cfg.total_steps // self.steps_per_iter)
+
+    def pretrain_dagger(self) -> None:
+        from .teacher import TeacherMLP
+
+        info = run_dagger(self.policy, self.env, TeacherMLP(), self.cfg.dagger_cfg, self.gen, log=self.log,
+                          train_threads=self.cfg.update_threads)
+        self.history.update(path="distill+ppo", interactions_pretrain=info["interactions"], wall_pretrain_s=info["wall_s"])
+        self.obs = self.env.reset()
+        n = self.obs["state"].shape[0]
+        self.ep_steps = self._initial_ep_steps(n)
+        if self.bus is not None:
+            self.bus = BusState.initial(n)
+
+    def iterate(self) -> dict:
+        cfg = self.cfg
+        t0 = time.time()
+        progress = self.iteration / self.total_iterations
+        budget_t = cfg.comm.working_budget(progress)
+        r, self.obs, self.bus, self.ep_steps, last_v = collect_rollout(
+            self.env, self.ac, self.obs, self.bus, self.ep_steps, cfg.ppo, progress, self.gen, self.tracker)
+        t_roll = time.time() - t0
+        # normalizers follow the data (updated after the rollout that used the old statistics)
+        self.policy.state_norm.update(r.state)
+        self.critic.norm.update(r.priv)
+        compute_gae(r, last_v, cfg.ppo.gamma, cfg.ppo.gae_lambda)
+        value_only = self.iteration < cfg.ppo.critic_warmup_iters
+        torch.set_num_threads(cfg.update_threads)
+        t_upd = time.time()
+        diag = ppo_update(self.ac, self.opt, r, cfg.ppo, self.lam, budget_t, self.gen, value_only)
+        t_upd = time.time() - t_upd
+        torch.set_num_threads(cfg.torch_threads)
+        self.policy.sync_normalizers()
+        # dual ascent on the realized expected cost of this rollout (fraction of FULL)
+        cost = r.stats["mean_p"] if r.stats["mean_p"] is not None else (r.stats["bits_up"] + r.stats["bits_down"]) / FULL_BITS_PER_STEP
+        if cfg.comm.learned_gates:
+            self.lam = dual_ascent(self.lam, cost, budget_t, cfg.comm.lambda_lr)
+        dt = time.time() - t0
+        self.iteration += 1
+        self.env_steps += r.reward.numel()
+        self.wall += dt
+        rets = r.stats["ep_returns"]
+        row = dict(iteration=self.iteration, env_steps=self.env_steps, wall_s=round(self.wall, 2),
+                   env_sps=round(r.reward.numel() / dt), rollout_sps=round(r.reward.numel() / t_roll),
+                   learner_sps=round(r.reward.numel() * cfg.ppo.epochs / t_upd),
+                   reward=round(r.stats["reward"], 5), ep_return=round(float(np.mean(rets)), 3) if rets else "",
+                   lam=round(self.lam, 5), p_min=round(r.p_min, 4), budget_t=round(budget_t, 4), cost=round(cost, 4),
+                   send_up=round(r.stats["bits_up"] / 4112, 4), send_down=round(r.stats["bits_down"] / 4112, 4),
+                   bits=round(r.stats["bits_up"] + r.stats["bits_down"], 1),
+                   std=round(self.policy.log_std.detach().exp().mean().item(), 4), **{k: round(v, 5) for k, v in diag.items()})
+        return row
+
+    def run(self, max_wall_s: float | None = None, log_every: int = 1) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps(asdict(self.cfg), indent=1))
+        csv_path = self.out / "progress.csv"
+        last_ck, t_start = time.time(), time.time()
+        writer = None
+        f = open(csv_path, "a", newline="")
+        try:
+            while self.iteration < self.total_iterations:
+                row = self.iterate()
+                if writer is None:
+                    writer = csv.DictWriter(f, fieldnames=list(row))
+                    if f.tell() == 0:
+                        writer.writeheader()
+                writer.writerow(row)
+                f.flush()
+                if self.iteration % log_every == 0:
+                    self.log(f"[{self.cfg.method} B={self.cfg.budget}] it {row['iteration']}/{self.total_iterations} "
+                             f"steps {row['env_steps']} {row['env_sps']} sps | r {row['reward']} ret {row['ep_return']} | "
+                             f"lam {row['lam']} p_min {row['p_min']} B_t {row['budget_t']} send up/down "
+                             f"{row['send_up']}/{row['send_down']} bits {row['bits']} | std {row['std']} kl {row['approx_kl']}")
+                if time.time() - last_ck > self.cfg.checkpoint_every_s:
+                    self.save()
+                    last_ck = time.time()
+                if max_wall_s is not None and time.time() - t_start > max_wall_s:
+                    break
+        finally:
+            f.close()
+        self.save()
