@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -135,6 +136,7 @@ def start(cfg: GraphConfig) -> list[Proc]:
             popen = subprocess.Popen([exe, *_ros_args(name, params)], stdout=f, stderr=subprocess.STDOUT,
                                      env=_process_env(cfg, name, params), start_new_session=True)
         procs.append(Proc(name, popen, log))
+    (cfg.out / "pids.json").write_text(json.dumps({p.name: p.popen.pid for p in procs}, indent=1))
     return procs
 
 
@@ -159,9 +161,14 @@ def _tail(path: pathlib.Path, lines: int = 15) -> str:
         return ""
 
 
-def run(cfg: GraphConfig) -> dict:
-    """Run the graph to completion; raise RuntimeError naming the node that failed."""
+def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) -> dict:
+    """Run the graph to completion; raise RuntimeError naming the node that failed.
+
+    `on_start` sees the started processes (tests use it to inject faults).
+    """
     procs = start(cfg)
+    if on_start is not None:
+        on_start(procs)
     bus = next(p for p in procs if p.name == "bus")
     t0 = time.monotonic()
     try:

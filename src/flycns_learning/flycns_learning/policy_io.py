@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import shutil
 
 import torch
 
@@ -51,7 +50,12 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     man = manifest_from_checkpoint(ck, gate_mode)
     out = export_policy(policy, out_dir, man)
     if copy_checkpoint:
-        shutil.copy(ck_path, pathlib.Path(out_dir) / "checkpoint.pt")
+        # Slim: parameters, Adam, normalizers, lambda, generator and schedule position, but not the
+        # 1024 environments' state (resuming from it restarts the envs; runs/ keeps exact checkpoints).
+        slim = {k: v for k, v in ck.items() if k not in ("env_state", "obs", "bus", "ep_steps", "tracker")}
+        slim["obs"] = None
+        slim["env_state"] = None
+        torch.save(slim, pathlib.Path(out_dir) / "checkpoint.pt")
     return out
 
 

@@ -170,6 +170,14 @@ class Trainer:
         self.opt.load_state_dict(ck["opt"])
         self.lam, self.iteration, self.env_steps, self.wall = ck["lam"], ck["iteration"], ck["env_steps"], ck["wall"]
         self.gen.set_state(ck["gen"])
+        self.history = ck["history"]
+        if ck.get("obs") is None:  # a slim checkpoint (policy folders): fresh env, same learner state
+            self.obs = self.env.reset()
+            n = self.obs["state"].shape[0]
+            self.bus = BusState.initial(n) if self.policy.kind == "modular" else None
+            self.ep_steps = self._initial_ep_steps(n)
+            self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
+            return
         restore_env(self.env, ck["env_state"])
         self.tracker = ck["tracker"]
         self.obs = ck["obs"]

@@ -1,0 +1,55 @@
+"""The distributed graph computes the in-process evaluator's system, step for step.
+
+Lockstep, same policy, seed, reset and commands: the same gate decisions at every step and
+actions within 1e-5 over 1000 steps, for FULL, a gated FlyCNS policy and Central. The gated
+run is recorded, and the audit of its bag must equal the bus statistics and the evaluator's bits.
+"""
+import numpy as np
+import pytest
+
+from conftest import policy_dir
+from flycns_bridge.audit import audit
+from flycns_bridge.launcher import GraphConfig, run
+from flycns_bridge.policy import load_policy
+from flycns_sim.evaluation import evaluate
+from flycns_sim.policy_controller import PolicyController
+
+STEPS = 1000
+
+
+def _reference(policy, mode):
+    return evaluate(PolicyController(load_policy(policy)), mode, num_resets=1, steps=STEPS, noise=True, seed=0)
+
+
+@pytest.mark.parametrize("name, mode, record", [
+    ("full", "scripted", False),
+    ("flycns_b025", "official", True),
+    ("central", "official", False),
+])
+def test_graph_reproduces_the_in_process_evaluator(tmp_path, name, mode, record):
+    policy = policy_dir(name)
+    ref = _reference(policy, mode)
+    bag = tmp_path / "bag" if record else None
+    summary = run(GraphConfig(policy=policy, out=tmp_path / "run", commands=mode, steps=STEPS, episodes="0",
+                              record=bag, timeout=300))
+    trace = np.load(tmp_path / "run" / "sim_trace.npz")
+    stats = np.load(tmp_path / "run" / "bus_stats.npz")
+
+    assert summary["steps"] == STEPS
+    np.testing.assert_allclose(trace["episode_0/action"], ref.trajectory["action"][0], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(summary["S"], ref.summary()["S"], atol=1e-6)
+    if load_policy(policy).modular:
+        np.testing.assert_array_equal(stats["sent_mask"][:, 0], ref.trajectory["info_mask_up"][0])
+        np.testing.assert_array_equal(stats["sent_mask"][:, 1], ref.trajectory["info_mask_down"][0])
+        ref_bits = ref.trajectory["info_bits_up"][0].sum() + ref.trajectory["info_bits_down"][0].sum()
+        assert stats["bits"].sum() == ref_bits
+    else:
+        assert stats["bits"].sum() == 0
+    if record:
+        report = audit(bag)
+        assert report["matches_bus_stats"], report["mismatches"]
+        assert report["truncated"] is None
+        assert report["steps"] == STEPS
+        assert report["bits_per_step"] == pytest.approx(stats["bits"].sum() / STEPS)
+        assert report["bits_up_per_step"] == pytest.approx(ref.trajectory["info_bits_up"][0].mean())
+        assert report["bits_down_per_step"] == pytest.approx(ref.trajectory["info_bits_down"][0].mean())
