@@ -1,0 +1,50 @@
+"""Named QoS profiles and the Fast DDS flow-controller XML of throttled ones."""
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from flycns_bridge import qos
+
+NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+
+
+def test_named_profiles_parse():
+    assert qos.parse_profile("reliable").reliable
+    assert not qos.parse_profile("best_effort").reliable
+    spec = qos.parse_profile("throttled_20000")
+    assert spec.bytes_per_second == 20000 and spec.bytes_per_period == 2000
+
+
+@pytest.mark.parametrize("name", ["fast", "throttled_", "throttled_abc", "throttled_100"])
+def test_bad_profile_names_are_refused_with_the_accepted_forms(name):
+    with pytest.raises(ValueError, match="throttled"):
+        qos.parse_profile(name)
+
+
+def test_overrides_parse_and_check_each_profile():
+    assert qos.parse_overrides("/limb_2/ascending=best_effort, /limb_0/descending=throttled_8000") == {
+        "/limb_2/ascending": "best_effort", "/limb_0/descending": "throttled_8000"}
+    with pytest.raises(ValueError):
+        qos.parse_overrides("limb_2/ascending=reliable")
+    with pytest.raises(ValueError):
+        qos.parse_overrides("/limb_2/ascending=nope")
+
+
+def test_throttled_topics_get_a_flow_controller_named_by_the_ros_topic(tmp_path):
+    env = qos.throttle_env({"/limb_2/ascending": "throttled_8000", "/limb_1/ascending": "reliable"},
+                           tmp_path / "p.xml")
+    assert env["RMW_FASTRTPS_PUBLICATION_MODE"] == "ASYNCHRONOUS"
+    root = ET.parse(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
+    controllers = root.findall(".//f:flow_controller_descriptor", NS)
+    assert len(controllers) == 1
+    assert controllers[0].find("f:max_bytes_per_period", NS).text == "800"
+    assert controllers[0].find("f:period_ms", NS).text == str(qos.THROTTLE_PERIOD_MS)
+    writers = root.findall("f:data_writer", NS)
+    assert [w.get("profile_name") for w in writers] == ["/limb_2/ascending"]
+    name = controllers[0].find("f:name", NS).text
+    assert writers[0].find(".//f:flow_controller_name", NS).text == name
+
+
+def test_unthrottled_processes_keep_synchronous_publishing(tmp_path):
+    assert qos.throttle_env({"/limb_2/ascending": "reliable"}, tmp_path / "p.xml") == {}
+    assert not (tmp_path / "p.xml").exists()
