@@ -60,8 +60,8 @@ class BusNode(Node):
         self.steps = int(param(self, "steps", 1000, "control steps per episode (realtime ticks)"))
         self.budget = float(param(self, "budget_fraction", 0.0, "nominal budget as a fraction of 8224 (stats only)"))
         self.period = 1.0 / float(param(self, "rate_hz", 50.0, "realtime control rate"))
-        self.descend_at = float(param(self, "descend_offset", 0.3, "realtime: ascending slot closes at this fraction"))
-        self.act_at = float(param(self, "act_offset", 0.6, "realtime: descending slot closes at this fraction"))
+        self.descend_at = float(param(self, "descend_offset", 0.1, "realtime: ascending slot closes at this fraction"))
+        self.act_at = float(param(self, "act_offset", 0.2, "realtime: descending slot closes at this fraction"))
         self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
         self.stats_path = param(self, "stats_path", "", "npz file of per-step bus statistics")
         qos = QosChooser(self)
@@ -76,6 +76,7 @@ class BusNode(Node):
                     BusPacket, topic, lambda raw, d=d, i=i: self.on_packet(d, i, raw), qos(topic), raw=True))
         self.meter = BusMeter()
         self.history: list[StepStats] = []
+        self.close_times: list[float] = []
         self.lock = threading.Lock()
         self.expected = {"sim"} | ({"coordinator"} | {f"limb{i}" for i in range(NUM_LIMBS)}
                                    if self.architecture == "modular" else {"central"})
@@ -186,24 +187,24 @@ class BusNode(Node):
 
     # -- realtime ------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
+        # Tick k opens step k (the sim steps with the newest commands of step k-1); the last
+        # tick only lets the sim apply the commands of the final step.
         t0 = time.perf_counter()
-        step = 0
-        while not self.finished and self.episode is not None:
+        for step in range(self.steps + 1):
+            if self.finished or self.episode is None:
+                return
             base = t0 + step * self.period
             if step > 0:
                 self._sleep_until(base)
                 with self.lock:
-                    if self.closing is not None and self.closing[2]:
-                        return
                     self._slot(BusSlot.PHASE_SENSE, step)
-            if self.architecture == "modular":
+            if self.architecture == "modular" and step < self.steps:
                 self._sleep_until(base + self.descend_at * self.period)
                 with self.lock:
                     self._slot(BusSlot.PHASE_DESCEND, step, self.meter.stats(self.episode, step).sent_mask[0])
                 self._sleep_until(base + self.act_at * self.period)
                 with self.lock:
                     self._slot(BusSlot.PHASE_ACT, step, self.meter.stats(self.episode, step).sent_mask[1])
-            step += 1
 
     @staticmethod
     def _sleep_until(deadline: float) -> None:
@@ -267,6 +268,7 @@ class BusNode(Node):
         stamp(self, msg.header)
         self.pub_stats.publish(msg)
         self.history.append(s)
+        self.close_times.append(time.monotonic())
 
     def _stop(self) -> None:
         if self.finished:
@@ -300,6 +302,7 @@ class BusNode(Node):
             "refused_over_budget": np.array([s.refused_over_budget for s in h], np.int64),
             "missed_deadline": np.array([s.missed_deadline for s in h], np.int64),
             "reasons": np.array(sorted(f"{k}={v}" for k, v in self.meter.reasons.items())),
+            "close_time": np.array(self.close_times),  # monotonic s at which each step closed
         }
         atomic_write(self.stats_path, lambda f: np.savez(f, **arrays))
 

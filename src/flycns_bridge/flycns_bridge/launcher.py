@@ -217,6 +217,9 @@ def summarize(out: pathlib.Path) -> dict:
         "missed_deadline": int(stats["missed_deadline"].sum()),
         "reject_reasons": [str(r) for r in stats["reasons"]],
     }
+    closes = stats["close_time"]
+    if len(closes) > 1:
+        summary["steps_per_s"] = float((len(closes) - 1) / (closes[-1] - closes[0]))
     for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_commands"):
         values = [r[key] for r in results if key in r]
         if values:

@@ -100,7 +100,7 @@ class SimNode(Node):
         elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
             if slot.step == 0:
                 self._publish_state()
-            elif self.realtime and slot.step == self.t + 1:
+            elif self.realtime and slot.step == self.t + 1 and self.t < self.steps:
                 self.misses += int(NUM_LIMBS - self.have.sum())
                 self._advance()
         elif slot.phase == BusSlot.PHASE_STOP:
@@ -109,6 +109,8 @@ class SimNode(Node):
 
     # -- commands ------------------------------------------------------------------------------
     def on_command(self, limb: int, msg: LimbCommand) -> None:
+        if self.t >= self.steps:
+            return  # the episode is over; a realtime straggler
         if msg.episode != self.episode or msg.step != self.t or msg.limb != limb:
             self.get_logger().warning(
                 f"command for limb {msg.limb} episode {msg.episode} step {msg.step} ignored "
