@@ -60,8 +60,8 @@ class BusNode(Node):
         self.steps = int(param(self, "steps", 1000, "control steps per episode (realtime ticks)"))
         self.budget = float(param(self, "budget_fraction", 0.0, "nominal budget as a fraction of 8224 (stats only)"))
         self.period = 1.0 / float(param(self, "rate_hz", 50.0, "realtime control rate"))
-        self.descend_at = float(param(self, "descend_offset", 0.1, "realtime: ascending slot closes at this fraction"))
-        self.act_at = float(param(self, "act_offset", 0.2, "realtime: descending slot closes at this fraction"))
+        self.descend_at = float(param(self, "descend_offset", 0.3, "realtime: ascending slot closes at this fraction"))
+        self.act_at = float(param(self, "act_offset", 0.6, "realtime: descending slot closes at this fraction"))
         self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
         self.stats_path = param(self, "stats_path", "", "npz file of per-step bus statistics")
         qos = QosChooser(self)
@@ -77,7 +77,7 @@ class BusNode(Node):
         self.meter = BusMeter()
         self.history: list[StepStats] = []
         self.close_times: list[float] = []
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
         self.expected = {"sim"} | ({"coordinator"} | {f"limb{i}" for i in range(NUM_LIMBS)}
                                    if self.architecture == "modular" else {"central"})
         if param(self, "recorder", False, "a recorder joins the start handshake"):
@@ -89,7 +89,9 @@ class BusNode(Node):
         self.ascended: dict[int, dict[int, SlotAck]] = {}  # step -> limb -> ack
         self.closing: tuple[int, int, bool] | None = None  # (episode, step, episode_over)
         self.acked_masks: dict[int, list[int]] = {}
-        self.slot_closed_at: dict[tuple[int, int, int], float] = {}
+        self.deadlines: dict[tuple[int, int, int], float] = {}  # (episode, step, phase) -> perf_counter s
+        self.descended: dict[int, int] = {}  # step -> descending sent mask (realtime)
+        self.changed = threading.Condition(self.lock)
         self.last_progress = time.monotonic()
         self.finished = False
         self.exit_code = 0
@@ -98,11 +100,14 @@ class BusNode(Node):
                                f"episodes {self.episodes}, waiting for {sorted(self.expected)}")
 
     # -- schedule ------------------------------------------------------------------------------
-    def _slot(self, phase: int, step: int, mask: int = 0) -> None:
-        slot = BusSlot(episode=self.episode, step=step, phase=phase, sent_mask=mask,
-                       wait_for_sent=not self.realtime)
+    def _slot(self, phase: int, step: int, mask: int = 0, deadline: float | None = None) -> None:
+        """Publish a slot; `deadline` (perf_counter seconds) bounds the receivers' wait (realtime)."""
+        slot = BusSlot(episode=self.episode, step=step, phase=phase, sent_mask=mask)
         stamp(self, slot.header)
-        self.slot_closed_at[(self.episode, step, phase)] = time.monotonic()
+        if deadline is not None:
+            wall = self.get_clock().now().nanoseconds + int((deadline - time.perf_counter()) * 1e9)
+            slot.deadline.sec, slot.deadline.nanosec = divmod(wall, 1_000_000_000)
+            self.deadlines[(self.episode, step, phase)] = deadline
         self.pub_slot.publish(slot)
         self.last_progress = time.monotonic()
 
@@ -168,10 +173,12 @@ class BusNode(Node):
                 # before the sim's report that step s began, so keep it until then.
                 self.ascended.setdefault(int(ack.step), {})[int(ack.limb)] = ack
                 self._maybe_descend()
-            elif ack.phase == BusSlot.PHASE_DESCEND and ack.step == self.step:
-                self.acked_masks.setdefault(self.step, [0, 0])[1] = int(ack.sent_mask)
-                if not self.realtime:
+            elif ack.phase == BusSlot.PHASE_DESCEND:
+                self.descended[int(ack.step)] = int(ack.sent_mask)
+                if not self.realtime and ack.step == self.step:
+                    self.acked_masks.setdefault(self.step, [0, 0])[1] = int(ack.sent_mask)
                     self._slot(BusSlot.PHASE_ACT, self.step, int(ack.sent_mask))
+            self.changed.notify_all()
             self._try_close()
 
     def _maybe_descend(self) -> None:
@@ -188,7 +195,9 @@ class BusNode(Node):
     # -- realtime ------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
         # Tick k opens step k (the sim steps with the newest commands of step k-1); the last
-        # tick only lets the sim apply the commands of the final step.
+        # tick only lets the sim apply the commands of the final step. A slot closes as soon as
+        # every sender has acked, or at its deadline; receivers wait for the announced packets
+        # until that deadline, and a packet later than it is a deadline miss.
         t0 = time.perf_counter()
         for step in range(self.steps + 1):
             if self.finished or self.episode is None:
@@ -198,13 +207,23 @@ class BusNode(Node):
                 self._sleep_until(base)
                 with self.lock:
                     self._slot(BusSlot.PHASE_SENSE, step)
-            if self.architecture == "modular" and step < self.steps:
-                self._sleep_until(base + self.descend_at * self.period)
-                with self.lock:
-                    self._slot(BusSlot.PHASE_DESCEND, step, self.meter.stats(self.episode, step).sent_mask[0])
-                self._sleep_until(base + self.act_at * self.period)
-                with self.lock:
-                    self._slot(BusSlot.PHASE_ACT, step, self.meter.stats(self.episode, step).sent_mask[1])
+            if self.architecture != "modular" or step >= self.steps:
+                continue
+            up_deadline = base + self.descend_at * self.period
+            with self.lock:
+                self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline)
+                mask = 0
+                for a in self.ascended.pop(step, {}).values():
+                    mask |= a.sent_mask
+                self._slot(BusSlot.PHASE_DESCEND, step, mask, deadline=up_deadline)
+            down_deadline = base + self.act_at * self.period
+            with self.lock:
+                self._wait(lambda: step in self.descended, down_deadline)
+                self._slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0), deadline=down_deadline)
+
+    def _wait(self, done, deadline: float) -> None:
+        while not done() and time.perf_counter() < deadline:
+            self.changed.wait(timeout=deadline - time.perf_counter())
 
     @staticmethod
     def _sleep_until(deadline: float) -> None:
@@ -221,7 +240,8 @@ class BusNode(Node):
             return
         with self.lock:
             closes = BusSlot.PHASE_DESCEND if direction == Direction.ASCENDING else BusSlot.PHASE_ACT
-            late = self.realtime and (int(msg.episode), int(msg.step), closes) in self.slot_closed_at
+            deadline = self.deadlines.get((int(msg.episode), int(msg.step), closes))
+            late = deadline is not None and time.perf_counter() > deadline
             rejection = self.meter.packet(msg, direction, limb, len(raw), late=late)
             if rejection is not None:
                 self.get_logger().warning(f"bus refused a packet on {limb_topic(limb, _TOPIC_LEAF[direction])}: "

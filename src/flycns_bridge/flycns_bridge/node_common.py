@@ -67,6 +67,23 @@ def stamp(node: Node, header) -> None:
     header.stamp = node.get_clock().now().to_msg()
 
 
+def seconds_to_deadline(node: Node, deadline) -> float | None:
+    """Seconds left until a slot's deadline (negative once past); None for lockstep (no deadline)."""
+    ns = deadline.sec * 1_000_000_000 + deadline.nanosec
+    if ns == 0:
+        return None
+    return (ns - node.get_clock().now().nanoseconds) / 1e9
+
+
+def recheck_at_deadline(node: Node, delay: float, check: Callable[[], None]) -> None:
+    """Run `check` once when a slot's deadline passes, so a receiver stops waiting for a packet."""
+    def fire() -> None:
+        node.destroy_timer(timer)
+        check()
+
+    timer = node.create_timer(max(delay, 0.0) + 1e-4, fire)
+
+
 def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], None], period: float = 0.05) -> None:
     """Call `callback` once `ready()` holds: now, or by polling every `period` seconds."""
     if ready():

@@ -20,6 +20,8 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recheck_at_deadline,
+    seconds_to_deadline,
     spin,
     stamp,
     when_matched,
@@ -95,11 +97,15 @@ class CoordinatorNode(Node):
         if slot is None or body is None or body.step != slot.step:
             return
         step = int(slot.step)
-        if slot.wait_for_sent:
-            # Lockstep: exactly the packets the bus saw sent in this slot, once all are here.
-            expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
-            if any(i not in self.pending or self.pending[i].step != step for i in expected):
-                return
+        expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
+        missing = [i for i in expected if i not in self.pending or self.pending[i].step != step]
+        left = seconds_to_deadline(self, slot.deadline)
+        if missing and (left is None or left > 0):
+            if left is not None:
+                recheck_at_deadline(self, left, self._try_coordinate)
+            return  # the slot says they were sent: they are on their way
+        if left is None:
+            # Lockstep: exactly the packets the bus saw sent in this slot.
             fresh = {i: self.pending[i].payload for i in expected}
         else:
             # Realtime: whatever arrived by the deadline; a late packet is used now.

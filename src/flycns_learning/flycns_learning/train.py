@@ -40,7 +40,7 @@ class TrainConfig:
     comm: CommConfig = field(default_factory=CommConfig)
     checkpoint_every_s: float = 120.0
     torch_threads: int = 1  # rollout: the physics threads use the cores; two torch threads collapse then
-    update_threads: int = 2  # PPO update: the physics is idle, so both cores are ours (1 if the machine is shared)
+    update_threads: int = 1  # PPO update: 2 is ~1.7x faster on an idle machine, 10x slower when another process holds a core
     env_threads: int = 2
     noise_level: float = 1.0
 

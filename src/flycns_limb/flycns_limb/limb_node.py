@@ -21,6 +21,8 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recheck_at_deadline,
+    seconds_to_deadline,
     spin,
     stamp,
     when_matched,
@@ -111,12 +113,17 @@ class LimbNode(Node):
         if slot is None or self.step is None or slot.step != self.step:
             return
         expected = bool(slot.sent_mask >> self.limb & 1)
-        fresh = self.pending_down is not None and self.pending_down.step == self.step
-        if slot.wait_for_sent and expected and not fresh:
-            return  # the packet is on its way: the slot says it was sent
-        packet = self.pending_down
-        if slot.wait_for_sent and not expected:
-            packet = None
+        pending = self.pending_down
+        fresh = pending is not None and pending.step == self.step
+        left = seconds_to_deadline(self, slot.deadline)
+        if expected and not fresh and (left is None or left > 0):
+            if left is not None:
+                recheck_at_deadline(self, left, self._try_act)
+            return  # the slot says it was sent: it is on its way
+        if left is None:
+            packet = pending if expected else None  # lockstep: exactly what the slot says was sent
+        else:
+            packet = pending  # realtime: the newest packet that arrived, late ones included
         self.agent.receive_descending(None if packet is None else packet.payload)
         self.pending_down, self.act_slot = None, None
         action = self.agent.act()

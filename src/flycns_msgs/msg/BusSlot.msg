@@ -15,4 +15,5 @@ uint32 episode
 uint32 step
 uint8 phase
 uint8 sent_mask        # bit i set: limb i's packet was sent in the slot that just closed
-bool wait_for_sent     # lockstep: wait for every packet in sent_mask; realtime: use what arrived
+builtin_interfaces/Time deadline  # wait for the packets in sent_mask until then (wall clock);
+                                  # zero = lockstep: wait for them however long it takes
