@@ -21,6 +21,9 @@ def _fill(msg, seed: int):
             msg.header.frame_id = f"frame_{seed}"
             msg.header.stamp.sec = 1000 + seed
             msg.header.stamp.nanosec = 123456 + seed
+        elif kind == "builtin_interfaces/Time":
+            getattr(msg, name).sec = 2000 + seed
+            getattr(msg, name).nanosec = 777 + seed
         elif "[" in kind:  # fixed-size arrays, e.g. "float[32]", "uint8[4]"
             base, n = kind[:-1].split("[")
             n = int(n)
