@@ -15,15 +15,15 @@ def test_named_profiles_parse():
     assert spec.bytes_per_second == 20000 and spec.bytes_per_period == 2000
 
 
-@pytest.mark.parametrize("name", ["fast", "throttled_", "throttled_abc", "throttled_100"])
+@pytest.mark.parametrize("name", ["fast", "throttled_", "throttled_abc", "throttled_9000"])
 def test_bad_profile_names_are_refused_with_the_accepted_forms(name):
     with pytest.raises(ValueError, match="throttled"):
         qos.parse_profile(name)
 
 
 def test_overrides_parse_and_check_each_profile():
-    assert qos.parse_overrides("/limb_2/ascending=best_effort, /limb_0/descending=throttled_8000") == {
-        "/limb_2/ascending": "best_effort", "/limb_0/descending": "throttled_8000"}
+    assert qos.parse_overrides("/limb_2/ascending=best_effort, /limb_0/descending=throttled_16000") == {
+        "/limb_2/ascending": "best_effort", "/limb_0/descending": "throttled_16000"}
     with pytest.raises(ValueError):
         qos.parse_overrides("limb_2/ascending=reliable")
     with pytest.raises(ValueError):
@@ -31,13 +31,13 @@ def test_overrides_parse_and_check_each_profile():
 
 
 def test_throttled_topics_get_a_flow_controller_named_by_the_ros_topic(tmp_path):
-    env = qos.throttle_env({"/limb_2/ascending": "throttled_8000", "/limb_1/ascending": "reliable"},
+    env = qos.throttle_env({"/limb_2/ascending": "throttled_16000", "/limb_1/ascending": "reliable"},
                            tmp_path / "p.xml")
     assert env["RMW_FASTRTPS_PUBLICATION_MODE"] == "ASYNCHRONOUS"
     root = ET.parse(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
     controllers = root.findall(".//f:flow_controller_descriptor", NS)
     assert len(controllers) == 1
-    assert controllers[0].find("f:max_bytes_per_period", NS).text == "800"
+    assert controllers[0].find("f:max_bytes_per_period", NS).text == "1600"
     assert controllers[0].find("f:period_ms", NS).text == str(qos.THROTTLE_PERIOD_MS)
     writers = root.findall("f:data_writer", NS)
     assert [w.get("profile_name") for w in writers] == ["/limb_2/ascending"]

@@ -110,16 +110,32 @@ def node_specs(cfg: GraphConfig) -> list[tuple[str, str, dict[str, object]]]:
     return specs
 
 
+def written_topics(name: str) -> set[str]:
+    """The data topics a node of the graph writes (so only its own writers are throttled)."""
+    if name == "sim":
+        return {f"/limb_{i}/state" for i in range(NUM_LIMBS)} | {"/body/state", "/joint_states", "/odom", "/clock"}
+    if name.startswith("limb_"):
+        return {f"/{name}/ascending", f"/{name}/command"}
+    if name == "coordinator":
+        return {f"/limb_{i}/descending" for i in range(NUM_LIMBS)}
+    if name == "central":
+        return {f"/limb_{i}/command" for i in range(NUM_LIMBS)}
+    return set()
+
+
 def _process_env(cfg: GraphConfig, name: str, params: dict[str, object]) -> dict[str, str]:
-    """The environment of one node: throttled topics need their own Fast DDS profile file."""
+    """The environment of one node: a node writing throttled topics gets its Fast DDS profile file.
+
+    `qos` throttles the bus topics (ascending, descending); `qos_overrides` any topic.
+    """
     env = dict(os.environ)
-    overrides = qos_names.parse_overrides(str(params.get("qos_overrides", "")))
-    topics = {t: p for t, p in overrides.items()}
+    topics = dict(qos_names.parse_overrides(str(params.get("qos_overrides", ""))))
     if qos_names.parse_profile(cfg.qos).bytes_per_second:
         for i in range(NUM_LIMBS):
             for leaf in ("ascending", "descending"):
                 topics.setdefault(f"/limb_{i}/{leaf}", cfg.qos)
-    env.update(qos_names.throttle_env(topics, cfg.out / f"fastdds_{name}.xml"))
+    mine = {t: p for t, p in topics.items() if t in written_topics(name)}
+    env.update(qos_names.throttle_env(mine, cfg.out / f"fastdds_{name}.xml"))
     return env
 
 

@@ -20,9 +20,11 @@ from xml.sax.saxutils import escape
 
 DEFAULT_PROFILE = "reliable"
 # A period short enough that a 20 ms control step sees a smooth rate, long enough that one
-# period's allowance still holds a whole packet plus RTPS overhead (TOOLCHAIN.md).
+# period's allowance still holds a whole packet plus RTPS overhead (TOOLCHAIN.md). The flow
+# controller counts every delivery, and a packet goes to each of its readers (receiver, bus,
+# recorder), so one period must hold several copies of a ~250-byte RTPS sample.
 THROTTLE_PERIOD_MS = 100
-MIN_BYTES_PER_PERIOD = 400
+MIN_BYTES_PER_PERIOD = 1000
 _THROTTLED = re.compile(r"^throttled_(\d+)$")
 
 
