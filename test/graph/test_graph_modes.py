@@ -1,0 +1,72 @@
+"""Realtime timing, the /cmd_vel command source, and a recorder killed mid-run."""
+import threading
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import Twist
+from rclpy.executors import SingleThreadedExecutor
+
+from conftest import policy_dir
+from flycns_bridge.audit import audit
+from flycns_bridge.bag import read_messages
+from flycns_bridge.launcher import GraphConfig, run
+
+
+def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path):
+    s = run(GraphConfig(policy=policy_dir("full"), out=tmp_path, timing="realtime", steps=250, commands="scripted",
+                        timeout=120))
+    assert s["steps"] == 250
+    assert 45 < s["steps_per_s"] < 55
+    assert 0 < s["latency_ms_p50"] <= s["latency_ms_p99"] <= s["latency_ms_max"] < 100
+    assert s["missed_deadline"] >= 0 and s["missed_commands"] >= 0
+    assert s["falls"] == 0
+
+
+class TwistSender:
+    def __init__(self, twist: Twist) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("flycns_test_teleop")
+        pub = self.node.create_publisher(Twist, "/cmd_vel", 10)
+        self.node.create_timer(0.02, lambda: pub.publish(twist))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown()
+
+
+def test_cmd_vel_drives_the_command_clamped_to_the_trained_range(tmp_path):
+    twist = Twist()
+    twist.linear.x, twist.linear.y, twist.angular.z = 3.0, -0.2, 0.5
+    sender = TwistSender(twist)
+    try:
+        run(GraphConfig(policy=policy_dir("full"), out=tmp_path, commands="cmd_vel", steps=300, timeout=120))
+    finally:
+        sender.close()
+    commands = np.load(tmp_path / "sim_trace.npz")["episode_0/command"]
+    np.testing.assert_allclose(commands[-1], [1.5, -0.2, 0.5])  # vx clamped to +-1.5
+    assert "outside the trained range" in (tmp_path / "logs" / "sim.log").read_text()
+
+
+def test_a_killed_recorder_leaves_a_readable_bag(tmp_path):
+    bag = tmp_path / "bag"
+
+    def kill_recorder(procs):
+        def later():
+            time.sleep(6.0)
+            next(p for p in procs if p.name == "recorder").popen.kill()
+        threading.Thread(target=later, daemon=True).start()
+
+    with pytest.raises(RuntimeError, match="recorder died"):
+        run(GraphConfig(policy=policy_dir("full"), out=tmp_path / "run", steps=100000, record=bag, timeout=120),
+            on_start=kill_recorder)
+    contents = read_messages(bag)
+    assert contents.truncated is not None
+    assert len(contents.messages) > 100
+    report = audit(bag)
+    assert report["truncated"] and report["packets"] > 0
