@@ -63,6 +63,31 @@ def control_qos():
     return qos_names.qos_profile("reliable")
 
 
+class BusReporter:
+    """A node's voice on /bus/ack: its acks, with the bad packets it refused since the last one."""
+
+    def __init__(self, node: Node, role: int, limb: int = 0) -> None:
+        from flycns_msgs.msg import SlotAck
+
+        self._ack_type = SlotAck
+        self.node, self.role, self.limb = node, role, limb
+        self.pub = node.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.rejected = 0
+
+    def reject(self, why: str) -> None:
+        self.rejected += 1
+        self.node.get_logger().warning(why, throttle_duration_sec=1.0)
+
+    def ack(self, episode: int | None, step: int, phase: int, sent_mask: int = 0, refused_mask: int = 0,
+            episode_over: bool = False) -> None:
+        msg = self._ack_type(role=self.role, limb=self.limb, episode=episode or 0, step=int(step), phase=phase,
+                             sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected,
+                             episode_over=episode_over)
+        stamp(self.node, msg.header)
+        self.rejected = 0
+        self.pub.publish(msg)
+
+
 def stamp(node: Node, header) -> None:
     header.stamp = node.get_clock().now().to_msg()
 

@@ -19,7 +19,18 @@ from sensor_msgs.msg import JointState
 from . import qos as qos_names
 from .bag import BagWriter, qos_yaml
 from .bus_spec import NUM_LIMBS
-from .node_common import ACK_TOPIC, SLOT_TOPIC, STATS_TOPIC, QosChooser, control_qos, limb_topic, param, spin, stamp, when_ready
+from .node_common import (
+    ACK_TOPIC,
+    SLOT_TOPIC,
+    STATS_TOPIC,
+    BusReporter,
+    QosChooser,
+    control_qos,
+    limb_topic,
+    param,
+    spin,
+    when_ready,
+)
 
 FLUSH_PERIOD_S = 1.0
 
@@ -69,7 +80,7 @@ class RecorderNode(Node):
             self.subs.append(self.create_subscription(
                 cls, topic, lambda raw, t=topic: self.bag.write(t, raw, time.time_ns()), qos, raw=True))
         self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.bus = BusReporter(self, SlotAck.ROLE_RECORDER)
         self.create_timer(FLUSH_PERIOD_S, self.bag.flush)
         self.finished = False
         self.get_logger().info(f"recording {len(self.subs)} topics into {self.bag.folder}")
@@ -82,9 +93,7 @@ class RecorderNode(Node):
             self.create_timer(0.2, self._done)
 
     def _ack_when_hearing(self, slot: BusSlot) -> None:
-        ack = SlotAck(role=SlotAck.ROLE_RECORDER, episode=slot.episode, step=slot.step, phase=slot.phase)
-        stamp(self, ack.header)
-        when_ready(self, self._hearing, lambda: self.pub_ack.publish(ack))
+        when_ready(self, self._hearing, lambda: self.bus.ack(slot.episode, slot.step, slot.phase))
 
     def _hearing(self) -> bool:
         """Every topic that must have a writer in this architecture has a matched one."""

@@ -13,8 +13,8 @@ from rclpy.node import Node
 from flycns_bridge import state_msgs
 from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import (
-    ACK_TOPIC,
     SLOT_TOPIC,
+    BusReporter,
     QosChooser,
     control_qos,
     limb_topic,
@@ -39,7 +39,7 @@ class CentralNode(Node):
             self.create_subscription(LimbState, limb_topic(i, "state"), self.on_limb, qos(limb_topic(i, "state")))
         self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
         self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.bus = BusReporter(self, SlotAck.ROLE_CENTRAL)
         self.episode: int | None = None
         self.limbs: dict[int, LimbState] = {}
         self.body: BodyState | None = None
@@ -51,9 +51,8 @@ class CentralNode(Node):
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             self.limbs, self.body = {}, None
-            ack = SlotAck(role=SlotAck.ROLE_CENTRAL, episode=self.episode, step=int(slot.step),
-                          phase=BusSlot.PHASE_EPISODE_START)
-            when_matched(self, self.pub_cmd + [self.pub_ack], lambda: self.pub_ack.publish(ack))
+            when_matched(self, self.pub_cmd + [self.bus.pub],
+                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
 

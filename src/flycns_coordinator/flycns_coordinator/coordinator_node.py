@@ -14,8 +14,8 @@ from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
-    ACK_TOPIC,
     SLOT_TOPIC,
+    BusReporter,
     QosChooser,
     control_qos,
     limb_topic,
@@ -45,13 +45,12 @@ class CoordinatorNode(Node):
             self.create_subscription(BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up))
         self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
         self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR)
         self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None
         self.pending: dict[int, codec.Packet] = {}
         self.slot: BusSlot | None = None
-        self.rejected = 0
         self.finished = False
         self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
 
@@ -63,8 +62,8 @@ class CoordinatorNode(Node):
                 guard.reset()
                 budget.reset()
             self.body, self.pending, self.slot = None, {}, None
-            when_matched(self, self.pub_down + [self.pub_ack],
-                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, int(slot.step), 0, 0))
+            when_matched(self, self.pub_down + [self.bus.pub],
+                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
             self.slot = slot
             self._try_coordinate()
@@ -73,7 +72,7 @@ class CoordinatorNode(Node):
 
     def on_body(self, msg: BodyState) -> None:
         if msg.episode != self.episode:
-            self._reject(f"body state of episode {msg.episode} while running {self.episode}")
+            self.bus.reject(f"body state of episode {msg.episode} while running {self.episode}")
             return
         self.body = msg
         self._try_coordinate()
@@ -86,7 +85,7 @@ class CoordinatorNode(Node):
             rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
                                         f"step {int(msg.step)} while at step {int(self.body.step)}")
         if rejection is not None:
-            self._reject(f"ascending packet on limb {limb} refused: {rejection}")
+            self.bus.reject(f"ascending packet on limb {limb} refused: {rejection}")
             return
         self.seq_guards[limb].accept(int(msg.episode), int(msg.step))
         self.pending[limb] = codec.decode(msg)
@@ -125,18 +124,7 @@ class CoordinatorNode(Node):
                 stamp(self, packet.header)
                 self.pub_down[i].publish(packet)
                 sent |= 1 << i
-        self._ack(BusSlot.PHASE_DESCEND, step, sent, refused)
-
-    def _reject(self, why: str) -> None:
-        self.rejected += 1
-        self.get_logger().warning(why, throttle_duration_sec=1.0)
-
-    def _ack(self, phase: int, step: int, sent_mask: int, refused_mask: int) -> None:
-        ack = SlotAck(role=SlotAck.ROLE_COORDINATOR, episode=self.episode or 0, step=step, phase=phase,
-                      sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected)
-        stamp(self, ack.header)
-        self.rejected = 0
-        self.pub_ack.publish(ack)
+        self.bus.ack(self.episode, step, BusSlot.PHASE_DESCEND, sent, refused)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -15,8 +15,8 @@ from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
-    ACK_TOPIC,
     SLOT_TOPIC,
+    BusReporter,
     QosChooser,
     control_qos,
     limb_topic,
@@ -45,7 +45,7 @@ class LimbNode(Node):
         i = self.limb
         self.pub_up = self.create_publisher(BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
         self.pub_cmd = self.create_publisher(LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
-        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.bus = BusReporter(self, SlotAck.ROLE_LIMB, self.limb)
         self.create_subscription(LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")))
         self.create_subscription(BusPacket, limb_topic(i, "descending"), self.on_descending,
                                  qos(limb_topic(i, "descending")))
@@ -55,7 +55,6 @@ class LimbNode(Node):
         self.step: int | None = None  # the step this limb has ascended for
         self.pending_down: codec.Packet | None = None
         self.act_slot: BusSlot | None = None
-        self.rejected = 0
         self.finished = False
         self.get_logger().info(f"limb {i} ({LIMB_NAMES[i]}) ready, policy {policy.method} from {policy.folder}")
 
@@ -67,8 +66,8 @@ class LimbNode(Node):
             self.budget.reset()
             self.guard.reset()
             self.pending_down, self.act_slot = None, None
-            when_matched(self, [self.pub_up, self.pub_cmd, self.pub_ack],
-                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, int(slot.step), 0, 0))
+            when_matched(self, [self.pub_up, self.pub_cmd, self.bus.pub],
+                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
             self.act_slot = slot
             self._try_act()
@@ -78,7 +77,7 @@ class LimbNode(Node):
     # -- data ----------------------------------------------------------------------------------
     def on_state(self, msg: LimbState) -> None:
         if msg.limb != self.limb or msg.episode != self.episode:
-            self._reject(f"state for limb {msg.limb} episode {msg.episode}")
+            self.bus.reject(f"state for limb {msg.limb} episode {msg.episode}")
             return
         step = int(msg.step)
         payload, send, _ = self.agent.ascend(state_msgs.limb_obs(msg), step)
@@ -90,7 +89,7 @@ class LimbNode(Node):
             stamp(self, packet.header)
             self.pub_up.publish(packet)
         self.step = step
-        self._ack(BusSlot.PHASE_ASCEND, step, (1 << self.limb) if send else 0, refused)
+        self.bus.ack(self.episode, step, BusSlot.PHASE_ASCEND, (1 << self.limb) if send else 0, refused)
         self._try_act()
 
     def on_descending(self, msg: BusPacket) -> None:
@@ -102,7 +101,7 @@ class LimbNode(Node):
                 rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
                                             f"step {int(msg.step)} while at step {current}")
         if rejection is not None:
-            self._reject(f"descending packet refused: {rejection}")
+            self.bus.reject(f"descending packet refused: {rejection}")
             return
         self.guard.accept(int(msg.episode), int(msg.step))
         self.pending_down = codec.decode(msg)
@@ -131,18 +130,6 @@ class LimbNode(Node):
         stamp(self, cmd.header)
         cmd.action = action.astype(np.float32)
         self.pub_cmd.publish(cmd)
-
-    # -- reporting -------------------------------------------------------------------------------
-    def _reject(self, why: str) -> None:
-        self.rejected += 1
-        self.get_logger().warning(why, throttle_duration_sec=1.0)
-
-    def _ack(self, phase: int, step: int, sent_mask: int, refused_mask: int) -> None:
-        ack = SlotAck(role=SlotAck.ROLE_LIMB, limb=self.limb, episode=self.episode or 0, step=step,
-                      phase=phase, sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected)
-        stamp(self, ack.header)
-        self.rejected = 0
-        self.pub_ack.publish(ack)
 
 
 def main(args: list[str] | None = None) -> int:

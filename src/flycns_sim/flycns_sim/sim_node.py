@@ -26,8 +26,8 @@ from flycns_bridge import state_msgs
 from flycns_bridge.files import atomic_write
 from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import (
-    ACK_TOPIC,
     SLOT_TOPIC,
+    BusReporter,
     QosChooser,
     control_qos,
     limb_topic,
@@ -64,7 +64,7 @@ class SimNode(Node):
         self.pub_joints = self.create_publisher(JointState, "/joint_states", 10)
         self.pub_odom = self.create_publisher(Odometry, "/odom", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
-        self.pub_ack = self.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.bus = BusReporter(self, SlotAck.ROLE_SIM)
         for i in range(NUM_LIMBS):
             self.create_subscription(LimbCommand, limb_topic(i, "command"),
                                      lambda m, i=i: self.on_command(i, m), qos(limb_topic(i, "command")))
@@ -95,8 +95,8 @@ class SimNode(Node):
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
             self.have[:] = False
             self.actions[:] = 0.0
-            when_matched(self, self.pub_limb + [self.pub_body, self.pub_ack],
-                         lambda: self._ack(BusSlot.PHASE_EPISODE_START, 0, False))
+            when_matched(self, self.pub_limb + [self.pub_body, self.bus.pub],
+                         lambda: self.bus.ack(self.episode, 0, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
             if slot.step == 0:
                 self._publish_state()
@@ -158,7 +158,7 @@ class SimNode(Node):
         body.header.stamp = now
         self.state_time = time.perf_counter()
         self.pub_body.publish(body)
-        self._ack(BusSlot.PHASE_SENSE, self.t, False)
+        self.bus.ack(self.episode, self.t, BusSlot.PHASE_SENSE)
         self._publish_ground_truth()
 
     def _publish_ground_truth(self) -> None:
@@ -198,7 +198,7 @@ class SimNode(Node):
         self.get_logger().info(f"episode {self.episode} done: S {result['S']:.3f}, "
                                f"{'fell' if not result['completed'] else 'no fall'}")
         self._flush()
-        self._ack(BusSlot.PHASE_SENSE, self.t, True)
+        self.bus.ack(self.episode, self.t, BusSlot.PHASE_SENSE, episode_over=True)
 
     def _flush(self) -> None:
         # Write to a temporary name and rename, so a reader never sees half a file.
@@ -206,12 +206,6 @@ class SimNode(Node):
             atomic_write(self.result_path, lambda f: f.write(json.dumps(self.results, indent=1).encode()))
         if self.trace_path and self.traces:
             atomic_write(self.trace_path, lambda f: np.savez(f, **self.traces))
-
-    def _ack(self, phase: int, step: int, episode_over: bool) -> None:
-        ack = SlotAck(role=SlotAck.ROLE_SIM, episode=self.episode or 0, step=step, phase=phase,
-                      episode_over=episode_over)
-        stamp(self, ack.header)
-        self.pub_ack.publish(ack)
 
     def close(self) -> None:
         self.env.close()
