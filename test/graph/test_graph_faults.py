@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from conftest import REPO, policy_dir
 from flycns_bridge import codec
 from flycns_bridge.bus_spec import Direction
-from flycns_bridge.launcher import GraphConfig, run
+from flycns_bringup.launcher import GraphConfig, run
 from flycns_bridge.policy import load_policy
 from flycns_bridge.qos import qos_profile
 from flycns_sim.evaluation import evaluate
@@ -106,7 +106,7 @@ def test_a_killed_node_stops_the_whole_graph_with_its_name(tmp_path):
 
 def test_ctrl_c_stops_every_process(tmp_path):
     env = dict(os.environ)
-    launcher = subprocess.Popen([sys.executable, "-m", "flycns_bridge.launcher", "--policy", str(policy_dir("full")),
+    launcher = subprocess.Popen([sys.executable, "-m", "flycns_bringup.launcher", "--policy", str(policy_dir("full")),
                                  "--steps", "100000", "--out", str(tmp_path)], env=env, cwd=REPO,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60

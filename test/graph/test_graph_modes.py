@@ -11,7 +11,8 @@ from rclpy.executors import SingleThreadedExecutor
 from conftest import policy_dir
 from flycns_bridge.audit import audit
 from flycns_bridge.bag import read_messages
-from flycns_bridge.launcher import GraphConfig, run
+from flycns_bringup.launcher import GraphConfig, run
+from flycns_bringup.plot_run import plot_run
 
 
 def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path):
@@ -22,6 +23,8 @@ def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path):
     assert 0 < s["latency_ms_p50"] <= s["latency_ms_p99"] <= s["latency_ms_max"] < 100
     assert s["missed_deadline"] >= 0 and s["missed_commands"] >= 0
     assert s["falls"] == 0
+    png = plot_run(tmp_path)
+    assert png.stat().st_size > 10_000
 
 
 class TwistSender:

@@ -9,7 +9,7 @@ import pytest
 
 from conftest import policy_dir
 from flycns_bridge.audit import audit
-from flycns_bridge.launcher import GraphConfig, run
+from flycns_bringup.launcher import GraphConfig, run
 from flycns_bridge.policy import load_policy
 from flycns_sim.evaluation import evaluate
 from flycns_sim.policy_controller import PolicyController

@@ -20,9 +20,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import qos as qos_names
-from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
-from .policy import load_policy
+from flycns_bridge import qos as qos_names
+from flycns_bridge.bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
+from flycns_bridge.policy import load_policy
 
 # package, executable: what `ros2 run` would start.
 EXECUTABLES = {
@@ -270,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hard-cap-bits", type=float, default=0.0, help="hard budget cap, bits/step (0 = off)")
     ap.add_argument("--out", type=pathlib.Path, default=root / "runs" / "graph", help="run folder")
     ap.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+    ap.add_argument("--plot", action="store_true", help="also draw the paths into OUT/trajectory.png")
     a = ap.parse_args(argv)
     try:
         qos_names.parse_profile(a.qos)
@@ -288,6 +289,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[start_graph] failed: {exc}", file=sys.stderr)
         return 1
     summary["policy"] = str(cfg.policy)
+    if a.plot:
+        from .plot_run import plot_run
+
+        summary["plot"] = str(plot_run(cfg.out))
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -1,0 +1,42 @@
+"""The in-process evaluator (loaded artifacts + flycns_bridge gates) reproduces the training step."""
+import numpy as np
+import torch
+
+from flycns_bridge.bus_spec import Direction
+from flycns_learning.bus import BusState, GateConfig, SampledGates, bus_step
+from flycns_learning.evaluator import load_controller
+from flycns_learning.export import export_policy
+from flycns_learning.model import Policy
+from flycns_sim.observation import split_observation
+
+
+def test_loaded_artifacts_with_bridge_gates_match_the_training_modules(tmp_path):
+    torch.manual_seed(1)
+    pol = Policy("modular", 0.2)
+    pol.state_norm.update(torch.randn(300, 48))
+    pol.sync_normalizers()
+    with torch.no_grad():  # routers near 50 % so that gates really vary
+        pol.limb.router_up[-1].bias.fill_(0.0)
+        pol.coordinator.router_down[-1].bias.fill_(0.0)
+    gates = dict(mode="stochastic", p_min=0.1, seed=7)
+    export_policy(pol, tmp_path, dict(method="flycns", gates=gates))
+    ctrl = load_controller(tmp_path)
+    n = 5
+    ids = np.array([10, 11, 12, 13, 14])
+    ctrl.reset(ids)
+    bus = BusState.initial(n)
+    cfg = GateConfig(**gates)
+    sent = []
+    for t in range(6):
+        state = torch.randn(n, 48)
+        a_eval, info = ctrl({"state": state.numpy()}, t)
+        steps = np.full(n, t)
+        lo, go = split_observation(state)
+        with torch.no_grad():
+            out = bus_step(pol.limb, pol.coordinator, lo, go, bus, SampledGates(cfg, Direction.ASCENDING, ids, steps),
+                           SampledGates(cfg, Direction.DESCENDING, ids, steps))
+        bus = out.state
+        np.testing.assert_allclose(a_eval, out.action_mean.numpy(), rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(info["bits_up"], 1028 * out.g_up.sum(-1).numpy())
+        sent.append(out.g_up.mean().item())
+    assert 0 < np.mean(sent) < 1
