@@ -44,7 +44,7 @@ def plot_xy(result: EvalResult, path: str | pathlib.Path, resets: list[int] | No
     for ax in list(axes.flat)[len(resets):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle(f"{result.mode} commands, top-down path (m)")
+    fig.suptitle(f"{result.mode} commands,\ntop-down path (m)" if cols == 1 else f"{result.mode} commands, top-down path (m)")
     fig.tight_layout()
     path = pathlib.Path(path)
     fig.savefig(path, dpi=120)
