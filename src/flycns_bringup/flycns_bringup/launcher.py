@@ -170,6 +170,21 @@ def stop(procs: list[Proc], grace: float = 5.0) -> None:
             p.popen.wait()
 
 
+def _echo_progress(log: pathlib.Path, offset: int) -> int:
+    """Print the sim's new "episode ... done" lines; return the new read offset."""
+    try:
+        with open(log, "rb") as f:
+            f.seek(offset)
+            text = f.read()
+    except OSError:
+        return offset
+    done = text.rfind(b"\n") + 1  # only whole lines
+    for line in text[:done].decode(errors="replace").splitlines():
+        if "]: episode " in line:
+            print(f"[start_graph] {line.split(']: ', 1)[-1]}", file=sys.stderr)
+    return offset + done
+
+
 def _tail(path: pathlib.Path, lines: int = 15) -> str:
     try:
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
@@ -186,9 +201,12 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
     if on_start is not None:
         on_start(procs)
     bus = next(p for p in procs if p.name == "bus")
+    sim = next(p for p in procs if p.name == "sim")
     t0 = time.monotonic()
+    seen = 0
     try:
         while bus.popen.poll() is None:
+            seen = _echo_progress(sim.log, seen)
             dead = [p for p in procs if p is not bus and p.popen.poll() is not None and p.popen.returncode != 0]
             if dead:
                 p = dead[0]
@@ -202,6 +220,7 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
         deadline = time.monotonic() + 10.0
         while any(p.popen.poll() is None for p in procs) and time.monotonic() < deadline:
             time.sleep(0.05)
+        _echo_progress(sim.log, seen)
     finally:
         stop(procs)
     summary = summarize(cfg.out)
@@ -259,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", type=pathlib.Path, help="policy folder (default: the shipped default)")
     ap.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--commands", choices=("official", "scripted", "cmd_vel"), default="official")
-    ap.add_argument("--episodes", default="0", help="episode (reset) ids, e.g. 0-7")
+    ap.add_argument("--episodes", default="0-7", help="episode (reset) ids: 0-7 is the paper's 8 resets")
     ap.add_argument("--steps", type=int, default=1000, help="control steps per episode")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-noise", action="store_true", help="observation noise off")

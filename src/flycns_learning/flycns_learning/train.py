@@ -147,6 +147,17 @@ class Trainer:
         missing, unexpected = self.policy.load_state_dict(ck["policy"], strict=False)
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
+        parent_method = ck.get("config", {}).get("method")
+        if self.cfg.comm.learned_gates and parent_method not in ("asym", "flycns"):
+            # Routers untrained in the parent (FULL): start them AT the budget. Under the curriculum
+            # the working budget B_t = B + (1-B) p_min is met exactly when sigmoid(logit) = B, so the
+            # constraint holds from the first step and lambda need not wind up (starting at
+            # sigmoid = 0.95, saturated, lambda overshot and crashed the routers).
+            b = min(max(self.cfg.comm.budget, 1e-3), 1 - 1e-3)
+            logit_b = float(np.log(b / (1 - b)))
+            with torch.no_grad():
+                self.policy.limb.router_up[-1].bias.fill_(logit_b)
+                self.policy.coordinator.router_down[-1].bias.fill_(logit_b)
         if "critic" in ck and ck.get("critic_trained", True):
             self.critic.load_state_dict(ck["critic"])
         h = ck.get("history", {})
