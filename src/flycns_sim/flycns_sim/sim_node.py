@@ -162,6 +162,9 @@ class SimNode(Node):
         self._publish_ground_truth()
 
     def _publish_ground_truth(self) -> None:
+        # Observers only: skip the work while nobody listens (the control loop does not need it).
+        if not any(p.get_subscription_count() for p in (self.pub_clock, self.pub_joints, self.pub_odom)):
+            return
         d = self.env.data[0]
         sim_time = self.t * self.env.config.ctrl_dt
         clock = Clock()
