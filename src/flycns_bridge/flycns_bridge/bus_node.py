@@ -87,7 +87,8 @@ class BusNode(Node):
         self.step = -1
         self.started: set[str] = set()
         self.ascended: dict[int, dict[int, SlotAck]] = {}  # step -> limb -> ack
-        self.closing: tuple[int, int, bool] | None = None  # (episode, step, episode_over)
+        # Steps waiting to be closed: (episode, step, episode_over, not before this monotonic time).
+        self.to_close: list[tuple[int, int, bool, float]] = []
         self.acked_masks: dict[int, list[int]] = {}
         self.deadlines: dict[tuple[int, int, int], float] = {}  # (episode, step, phase) -> perf_counter s
         self.descended: dict[int, int] = {}  # step -> descending sent mask (realtime)
@@ -161,9 +162,17 @@ class BusNode(Node):
                     if self.realtime:
                         threading.Thread(target=self._realtime_loop, daemon=True).start()
             elif ack.phase == BusSlot.PHASE_SENSE and ack.role == SlotAck.ROLE_SIM:
-                step = int(ack.step)
-                if step > 0 or ack.episode_over:
-                    self.closing = (self.episode, step - 1, bool(ack.episode_over))
+                step, over = int(ack.step), bool(ack.episode_over)
+                if not self.realtime:
+                    if step > 0 or over:
+                        self.to_close.append((self.episode, step - 1, over, 0.0))
+                else:
+                    # A packet may still land a period late: close each step one step later,
+                    # and the episode's last step after a grace of two periods.
+                    if step >= 2:
+                        self.to_close.append((self.episode, step - 2, False, 0.0))
+                    if over:
+                        self.to_close.append((self.episode, step - 1, True, time.monotonic() + 2 * self.period))
                 self.step = step
                 self.last_progress = time.monotonic()
                 if not ack.episode_over:
@@ -249,24 +258,26 @@ class BusNode(Node):
             self._try_close()
 
     def _try_close(self) -> None:
-        if self.closing is None:
-            return
-        episode, step, over = self.closing
-        if step >= 0:
-            if not self.realtime:
-                seen = self.meter.stats(episode, step).sent_mask
-                acked = self.acked_masks.get(step, [0, 0])
-                if seen != acked and time.monotonic() - self.last_progress < 2.0:
-                    return  # packets still in flight to the bus's own reader
-            self._publish_stats(self.meter.close(episode, step))
-            self.acked_masks.pop(step, None)
-        self.closing = None
-        if over:
-            self.episode_index += 1
-            if self.episode_index < len(self.episodes):
-                self._start_episode()
-            else:
-                self._stop()
+        while self.to_close:
+            episode, step, over, not_before = self.to_close[0]
+            if time.monotonic() < not_before:
+                return
+            if step >= 0:
+                if not self.realtime:
+                    seen = self.meter.stats(episode, step).sent_mask
+                    acked = self.acked_masks.get(step, [0, 0])
+                    if seen != acked and time.monotonic() - self.last_progress < 2.0:
+                        return  # packets still in flight to the bus's own reader
+                self._publish_stats(self.meter.close(episode, step))
+                self.acked_masks.pop(step, None)
+            self.to_close.pop(0)
+            if over:
+                self.episode_index += 1
+                if self.episode_index < len(self.episodes):
+                    self._start_episode()
+                else:
+                    self._stop()
+                return
 
     def _publish_stats(self, s: StepStats) -> None:
         t = self.meter.totals
