@@ -264,11 +264,15 @@ def summarize(out: pathlib.Path) -> dict:
 
 
 def default_policy(root: pathlib.Path) -> pathlib.Path:
-    """The shipped default: FlyCNS at budget 0.25 once it exists, else FULL."""
-    for name in ("flycns_b025", "full"):
-        if (root / "policies" / name / "manifest.json").is_file():
-            return root / "policies" / name
-    raise FileNotFoundError(f"no shipped policy under {root / 'policies'}")
+    """The shipped default policy: the folder named in policies/DEFAULT."""
+    marker = root / "policies" / "DEFAULT"
+    try:
+        folder = root / "policies" / marker.read_text().strip()
+    except OSError:
+        raise FileNotFoundError(f"{marker} is missing: pass --policy") from None
+    if not (folder / "manifest.json").is_file():
+        raise FileNotFoundError(f"{marker} names {folder}, which is not a policy folder")
+    return folder
 
 
 def main(argv: list[str] | None = None) -> int:
