@@ -32,7 +32,7 @@ def test_clipped_policy_loss_matches_a_hand_computed_batch():
     expected = -0.5 * (min(1.5 * an[0], 1.2 * an[0]) + min(0.5 * an[1], 0.8 * an[1]))
     assert d["pg"] == pytest.approx(float(expected), abs=1e-5)
     assert d["clipfrac"] == pytest.approx(1.0)
-    assert float(loss) == pytest.approx(float(expected), abs=1e-5)
+    assert loss.item() == pytest.approx(float(expected), abs=1e-5)
 
 
 def test_value_loss_is_half_squared_error():
@@ -135,3 +135,16 @@ def test_curriculum_floor_never_exceeds_the_working_budget():
     for x in np.linspace(0, 1, 51):
         assert c.p_min(x) <= c.working_budget(x) + 1e-12
     assert c.p_min(0.05) == 1.0 and c.p_min(0.6) == 0.0 and c.working_budget(1.0) == 0.25
+
+
+def test_pi_multiplier_drops_to_zero_as_soon_as_the_cost_is_under_budget():
+    from flycns_learning.ppo import pi_lagrangian
+
+    integral = 0.0
+    for _ in range(10):
+        lam, integral = pi_lagrangian(integral, cost=0.5, budget_t=0.25, ki=0.1, kp=5.0)
+    assert lam == pytest.approx(10 * 0.025 + 5 * 0.25)
+    lam, integral = pi_lagrangian(integral, cost=0.2, budget_t=0.25, ki=0.1, kp=5.0)
+    assert lam == pytest.approx(integral) and lam < 0.25  # the proportional part is gone at once
+    lam_da, _ = pi_lagrangian(0.3, cost=0.5, budget_t=0.25, ki=1.0, kp=0.0)
+    assert lam_da == pytest.approx(0.55)  # kp = 0 is plain dual ascent

@@ -64,7 +64,8 @@ class CommConfig:
     method: str = "full"
     budget: float = 1.0  # B as a fraction of FULL_BITS_PER_STEP
     lambda_init: float = 0.0
-    lambda_lr: float = 1.0
+    lambda_lr: float = 1.0  # integral gain (dual-ascent step) per iteration
+    lambda_kp: float = 0.0  # proportional gain (0 = pure dual ascent); see pi_lagrangian
     prior_beta: float = 0.0  # 0.01 for flycns
     p_bio: tuple[float, float] = P_BIO
     # Curriculum (fractions of the run's iterations): p_min = 1 until anneal_start, then linearly to
@@ -306,3 +307,16 @@ def ppo_update(ac: ActorCritic, opt: torch.optim.Optimizer, r: Rollout, cfg: PPO
 def dual_ascent(lam: float, cost: float, budget_t: float, lr: float) -> float:
     """lambda <- max(0, lambda + lr * (C_bar - B_t)): rises while over budget, decays to 0 under it."""
     return max(0.0, lam + lr * (cost - budget_t))
+
+
+def pi_lagrangian(integral: float, cost: float, budget_t: float, ki: float, kp: float) -> tuple[float, float]:
+    """PI-controlled multiplier (Stooke et al. 2020): returns (lambda, new integral).
+
+    The integral term is plain dual ascent; the proportional term kp * (C - B)_+ reacts to an
+    overshoot at once and vanishes as soon as the cost is under budget, so lambda does not wind
+    up while the routers lag behind (pure dual ascent did: lambda kept rising, then drove every
+    router to ~0 send probability, where the sigmoid saturates and PPO cannot bring it back).
+    kp = 0 gives pure dual ascent.
+    """
+    integral = dual_ascent(integral, cost, budget_t, ki)
+    return max(0.0, integral + kp * max(0.0, cost - budget_t)), integral

@@ -23,7 +23,7 @@ from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 from .bus import BusState
 from .dagger import DaggerConfig, run_dagger
 from .model import Critic, Policy
-from .ppo import METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, dual_ascent, ppo_update
+from .ppo import METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_update
 
 
 @dataclass
@@ -122,7 +122,7 @@ class Trainer:
         self.ac = ActorCritic(self.policy, self.critic, cfg.comm)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.env = (env_factory or (lambda: make_env(cfg)))()
-        self.lam = cfg.comm.lambda_init
+        self.lam = self.lam_integral = cfg.comm.lambda_init
         self.iteration, self.env_steps, self.wall = 0, 0, 0.0
         self.history: dict = dict(path="scratch", interactions_pretrain=0, wall_pretrain_s=0.0, parent=None)
         if cfg.init_checkpoint:
@@ -169,7 +169,7 @@ class Trainer:
     def state_dict(self) -> dict:
         env_state = snapshot_env(self.env)
         return dict(config=asdict(self.cfg), policy=self.policy.state_dict(), critic=self.critic.state_dict(),
-                    opt=self.opt.state_dict(), lam=self.lam, iteration=self.iteration, env_steps=self.env_steps,
+                    opt=self.opt.state_dict(), lam=self.lam, lam_integral=self.lam_integral, iteration=self.iteration, env_steps=self.env_steps,
                     wall=self.wall, gen=self.gen.get_state(), env_state=env_state, obs=self.obs,
                     bus=None if self.bus is None else dataclasses.astuple(self.bus), ep_steps=self.ep_steps,
                     history=self.history, tracker=self.tracker,
@@ -180,6 +180,7 @@ class Trainer:
         self.critic.load_state_dict(ck["critic"])
         self.opt.load_state_dict(ck["opt"])
         self.lam, self.iteration, self.env_steps, self.wall = ck["lam"], ck["iteration"], ck["env_steps"], ck["wall"]
+        self.lam_integral = ck.get("lam_integral", self.lam)
         self.gen.set_state(ck["gen"])
         self.history = ck["history"]
         if ck.get("obs") is None:  # a slim checkpoint (policy folders): fresh env, same learner state
@@ -254,7 +255,8 @@ class Trainer:
         # dual ascent on the realized expected cost of this rollout (fraction of FULL)
         cost = r.stats["mean_p"] if r.stats["mean_p"] is not None else (r.stats["bits_up"] + r.stats["bits_down"]) / FULL_BITS_PER_STEP
         if cfg.comm.learned_gates:
-            self.lam = dual_ascent(self.lam, cost, budget_t, cfg.comm.lambda_lr)
+            self.lam, self.lam_integral = pi_lagrangian(self.lam_integral, cost, budget_t, cfg.comm.lambda_lr,
+                                                        cfg.comm.lambda_kp)
         dt = time.time() - t0
         self.iteration += 1
         self.env_steps += r.reward.numel()
