@@ -1,7 +1,7 @@
 """Shipped policies side by side with the paper's tables (../shared/reference/flycns_paper_results.csv).
 
-Each policy folder is evaluated in-process with the graph-exact controller
-(flycns_sim.policy_controller) under the paper's protocol: 8 resets x 1000 steps, official and
+Each policy folder is evaluated in-process (flycns_learning.evaluator, the graph-exact
+controller) under the paper's protocol: 8 resets x 1000 steps, official and
 scripted commands, training observation noise on unless --no-noise. Every row states the
 training path, its environment interactions and wall time, as the manifest records them.
 """
@@ -14,8 +14,8 @@ import pathlib
 import sys
 
 from flycns_bridge.policy import load_policy
-from flycns_sim.evaluation import evaluate
-from flycns_sim.policy_controller import PolicyController
+
+from .evaluator import evaluate_policy
 
 PAPER_METHOD = {"central": "Central", "full": "FULL", "asym": "ASYM", "periodic": "PERIODIC", "flycns": "FlyCNS"}
 MODES = {"official": "O", "scripted": "S"}
@@ -30,12 +30,6 @@ def paper_rows(path: pathlib.Path) -> dict[tuple[str, str, str], dict]:
 
 def _budget_key(method: str, budget: float | None) -> str:
     return "ref" if method in ("central", "full") else f"{float(budget):.2f}"
-
-
-def evaluate_folder(folder: pathlib.Path, noise: bool, resets: int, steps: int) -> dict[str, dict]:
-    policy = load_policy(folder)
-    return {mode: evaluate(PolicyController(policy), mode, num_resets=resets, steps=steps, noise=noise).summary()
-            for mode in MODES}
 
 
 def _fmt(value, digits: int = 3) -> str:
@@ -92,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     for folder in folders:
         print(f"[report] evaluating {folder.name} ...", file=sys.stderr)
         results[folder.name] = (load_policy(folder).manifest,
-                                evaluate_folder(folder, not a.no_noise, a.resets, a.steps))
+                                evaluate_policy(folder, tuple(MODES), a.resets, a.steps, noise=not a.no_noise))
     noise = "off" if a.no_noise else "on (training noise, Playground default)"
     print(f"Protocol: {a.resets} resets x {a.steps} steps, observation noise {noise}, gates as in each "
           f"manifest. Paper: 206M interactions per run, 3 seeds; ours: 1 seed.\n")

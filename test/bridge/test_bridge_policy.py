@@ -1,17 +1,15 @@
-"""The per-node agents compute the same control step as the batched training step."""
+"""Policy folders: what a node refuses to start with, and why.
+
+(That the per-node agents compute the training step is test/learning/test_learn_evaluator.py.)
+"""
 import json
 
-import numpy as np
 import pytest
 import torch
 
-from flycns_bridge.bus_spec import Direction
 from flycns_bridge.policy import PolicyError, load_policy
-from flycns_learning.bus import BusState, GateConfig, SampledGates, bus_step
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
-from flycns_sim.observation import split_observation
-from flycns_sim.policy_controller import PolicyController
 
 
 @pytest.fixture(scope="module")
@@ -21,34 +19,6 @@ def gated_policy(tmp_path_factory):
     export_policy(Policy("modular", 0.3), folder,
                   dict(method="flycns", gates=dict(mode="stochastic", p_min=0.2, seed=7)))
     return folder
-
-
-def test_agents_match_the_batched_training_step(gated_policy):
-    policy = load_policy(gated_policy)
-    limb, coord = policy.load_module("limb.pt"), policy.load_module("coordinator.pt")
-    gates = GateConfig(mode="stochastic", p_min=0.2, seed=7)
-    episodes = np.array([3, 4])
-    controller = PolicyController(policy)
-    controller.reset(episodes)
-    state = BusState.initial(2)
-    rng = np.random.default_rng(0)
-    sent = 0
-    for step in range(40):
-        obs = rng.standard_normal((2, 48)).astype(np.float32)
-        actions, info = controller({"state": obs}, step)
-        limb_obs, global_obs = split_observation(torch.from_numpy(obs))
-        steps = np.full(2, step)
-        with torch.no_grad():
-            out = bus_step(limb, coord, limb_obs, global_obs, state,
-                           SampledGates(gates, Direction.ASCENDING, episodes, steps),
-                           SampledGates(gates, Direction.DESCENDING, episodes, steps))
-        state = out.state
-        mask = lambda g: (g.numpy() * (1 << np.arange(4))).sum(1)  # noqa: E731
-        np.testing.assert_array_equal(info["mask_up"], mask(out.g_up))
-        np.testing.assert_array_equal(info["mask_down"], mask(out.g_down))
-        np.testing.assert_allclose(actions, out.action_mean.numpy(), atol=1e-5)
-        sent += info["bits_up"].sum() + info["bits_down"].sum()
-    assert 0 < sent < 40 * 2 * 8224  # some gates closed, some open
 
 
 def test_policy_folder_errors_name_the_file_and_the_defect(tmp_path, gated_policy):
