@@ -104,7 +104,8 @@ def test_a_killed_node_stops_the_whole_graph_with_its_name(tmp_path):
     assert not [name for name, pid in pids.items() if _alive(pid)]
 
 
-def test_ctrl_c_stops_every_process(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_stops_every_process(tmp_path, sig):
     env = dict(os.environ)
     launcher = subprocess.Popen([sys.executable, "-m", "flycns_bringup.launcher", "--policy", str(policy_dir("full")),
                                  "--steps", "100000", "--out", str(tmp_path)], env=env, cwd=REPO,
@@ -113,12 +114,22 @@ def test_ctrl_c_stops_every_process(tmp_path):
     while time.monotonic() < deadline and not (tmp_path / "pids.json").exists():
         time.sleep(0.1)
     time.sleep(3.0)
-    launcher.send_signal(signal.SIGINT)
+    launcher.send_signal(sig)
     _, err = launcher.communicate(timeout=30)
     assert launcher.returncode == 130, err.decode()
     assert b"every node was stopped" in err
     pids = json.loads((tmp_path / "pids.json").read_text())
     assert not [name for name, pid in pids.items() if _alive(pid)]
+
+
+def test_a_second_graph_on_the_same_domain_is_refused(tmp_path):
+    first = threading.Thread(target=lambda: pytest.raises(RuntimeError, run, GraphConfig(
+        policy=policy_dir("full"), out=tmp_path / "first", steps=100000, timeout=25)), daemon=True)
+    first.start()
+    time.sleep(8.0)
+    with pytest.raises(RuntimeError, match="(?s)exit 3.*another bus"):
+        run(GraphConfig(policy=policy_dir("full"), out=tmp_path / "second", steps=10, timeout=60))
+    first.join()
 
 
 def test_a_corrupt_policy_is_refused_with_the_reason(tmp_path):

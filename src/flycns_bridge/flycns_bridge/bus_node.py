@@ -11,6 +11,7 @@ publishes /bus/stats once per closed step.
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -120,6 +121,13 @@ class BusNode(Node):
 
     def on_timer(self) -> None:
         if self.episode is None:
+            if self.count_publishers(SLOT_TOPIC) > 1:
+                domain = os.environ.get("ROS_DOMAIN_ID", "0")
+                self.get_logger().error(f"another bus publishes {SLOT_TOPIC} on ROS_DOMAIN_ID={domain}: two graphs "
+                                        "on one domain would mix their traffic; use another ROS_DOMAIN_ID")
+                self.exit_code = 3
+                self.finished = True
+                return
             # Discovery: start once every node listens to the slots and talks on the acks.
             if (self.pub_slot.get_subscription_count() >= len(self.expected)
                     and self.count_publishers(ACK_TOPIC) >= len(self.expected)):

@@ -275,7 +275,15 @@ def default_policy(root: pathlib.Path) -> pathlib.Path:
     return folder
 
 
+def _interrupt_on(signum: int, _frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    # SIGTERM (timeout, kill, CI) and SIGHUP (closed terminal) stop the graph as Ctrl-C does:
+    # the nodes run in their own sessions, so nothing else would stop them.
+    signal.signal(signal.SIGTERM, _interrupt_on)
+    signal.signal(signal.SIGHUP, _interrupt_on)
     root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
     ap = argparse.ArgumentParser(prog="start_graph", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
