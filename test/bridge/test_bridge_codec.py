@@ -94,3 +94,7 @@ def test_sequence_guard_refuses_stale_duplicate_and_foreign_episode():
     assert guard.check(0, 6) is None
     assert guard.check(1, 0, current_episode=0).reason is RejectReason.WRONG_EPISODE
     assert guard.check(1, 0) is None  # a new episode starts over
+    # More than a step behind the receiver is stale even on a quiet channel; one step is late.
+    fresh = codec.SequenceGuard()
+    assert fresh.check(0, 95, current_step=100).reason is RejectReason.STALE_STEP
+    assert fresh.check(0, 99, current_step=100) is None

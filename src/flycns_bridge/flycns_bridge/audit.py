@@ -32,7 +32,7 @@ def _packet_topic(topic: str) -> tuple[Direction, int] | None:
 
 def audit(bag: str | pathlib.Path) -> dict:
     """The audit report of one bag folder (see module docstring)."""
-    from flycns_msgs.msg import BusPacket, BusStats
+    from flycns_msgs.msg import BusPacket, BusSlot, BusStats
     from rclpy.serialization import deserialize_message
 
     contents = read_messages(bag)
@@ -41,6 +41,7 @@ def audit(bag: str | pathlib.Path) -> dict:
     per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
     undecodable = 0
     episodes: set[int] = set()
+    current: dict[int, int] = {}  # episode -> latest step a recorded slot opened, as the bus knew it
     for m in contents.messages:
         where = _packet_topic(m.topic)
         if where is not None:
@@ -52,8 +53,12 @@ def audit(bag: str | pathlib.Path) -> dict:
             if int(msg.episode) not in episodes:  # as the bus does at each episode start
                 episodes.add(int(msg.episode))
                 meter.new_episode()
-            if meter.packet(msg, where[0], where[1], len(m.data)) is None:
+            if meter.packet(msg, where[0], where[1], len(m.data), current_step=current.get(int(msg.episode))) is None:
                 per_limb[int(where[0]), where[1]] += 1
+        elif m.topic == "/bus/slot":
+            slot = deserialize_message(m.data, BusSlot)
+            if slot.phase != BusSlot.PHASE_STOP:
+                current[int(slot.episode)] = max(current.get(int(slot.episode), 0), int(slot.step))
         elif m.topic == "/bus/stats":
             stats = deserialize_message(m.data, BusStats)
             reported[(int(stats.episode), int(stats.step))] = stats

@@ -259,7 +259,8 @@ class BusNode(Node):
             closes = BusSlot.PHASE_DESCEND if direction == Direction.ASCENDING else BusSlot.PHASE_ACT
             deadline = self.deadlines.get((int(msg.episode), int(msg.step), closes))
             late = deadline is not None and time.perf_counter() > deadline
-            rejection = self.meter.packet(msg, direction, limb, len(raw), late=late)
+            current = self.step if int(msg.episode) == self.episode and self.step >= 0 else None
+            rejection = self.meter.packet(msg, direction, limb, len(raw), late=late, current_step=current)
             if rejection is not None:
                 self.get_logger().warning(f"bus refused a packet on {limb_topic(limb, _TOPIC_LEAF[direction])}: "
                                           f"{rejection}", throttle_duration_sec=1.0)

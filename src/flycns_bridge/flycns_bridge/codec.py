@@ -152,17 +152,22 @@ class SequenceGuard:
     """Refuses packets of an old or already seen step, per receiver.
 
     A receiver expects at most one packet per (episode, step) on its topic; anything at or
-    before the last accepted step of the same episode is stale or a duplicate.
+    before the last accepted step of the same episode is stale or a duplicate, and so is a
+    packet more than one step behind the receiver's current step (one step late is a late
+    packet of realtime timing, which the receiver still uses).
     """
 
     def __init__(self) -> None:
         self._last: tuple[int, int] | None = None
 
-    def check(self, episode: int, step: int, current_episode: int | None = None) -> Rejection | None:
+    def check(self, episode: int, step: int, current_episode: int | None = None,
+              current_step: int | None = None) -> Rejection | None:
         if current_episode is not None and episode != current_episode:
             return Rejection(
                 RejectReason.WRONG_EPISODE, f"episode {episode} while running {current_episode}"
             )
+        if current_step is not None and step < current_step - 1:
+            return Rejection(RejectReason.STALE_STEP, f"step {step} while at step {current_step}")
         if self._last is not None and self._last[0] == episode:
             if step == self._last[1]:
                 return Rejection(RejectReason.DUPLICATE_STEP, f"step {step} already received")

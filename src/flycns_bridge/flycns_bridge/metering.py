@@ -65,12 +65,13 @@ class BusMeter:
         return self.open.setdefault((episode, step), StepStats(episode, step))
 
     def packet(self, msg: Any, direction: Direction, limb: int, wire_bytes: int,
-               late: bool = False) -> codec.Rejection | None:
-        """Count one packet seen on the topic of (`direction`, `limb`); return why it was refused."""
+               late: bool = False, current_step: int | None = None) -> codec.Rejection | None:
+        """Count one packet seen on the topic of (`direction`, `limb`) while the bus is at
+        `current_step` (if known); return why it was refused."""
         rejection = codec.validate(msg, expected_limb=limb, expected_direction=direction)
         guard = self._guards[(direction, limb)]
         if rejection is None:
-            rejection = guard.check(int(msg.episode), int(msg.step))
+            rejection = guard.check(int(msg.episode), int(msg.step), current_step=current_step)
         if rejection is not None:
             self.reasons[rejection.reason.value] += 1
             key = (int(msg.episode), int(msg.step))

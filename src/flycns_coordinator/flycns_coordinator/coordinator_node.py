@@ -80,7 +80,8 @@ class CoordinatorNode(Node):
     def on_ascending(self, limb: int, msg: BusPacket) -> None:
         rejection = codec.validate(msg, expected_limb=limb, expected_direction=Direction.ASCENDING)
         if rejection is None:
-            rejection = self.seq_guards[limb].check(int(msg.episode), int(msg.step), self.episode)
+            rejection = self.seq_guards[limb].check(int(msg.episode), int(msg.step), self.episode,
+                                                    None if self.body is None else int(self.body.step))
         if rejection is None and self.body is not None and int(msg.step) > int(self.body.step) + 1:
             rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
                                         f"step {int(msg.step)} while at step {int(self.body.step)}")

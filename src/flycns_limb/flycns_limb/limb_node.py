@@ -96,7 +96,7 @@ class LimbNode(Node):
         rejection = codec.validate(msg, expected_limb=self.limb, expected_direction=Direction.DESCENDING)
         if rejection is None:
             current = self.step if self.step is not None else -1
-            rejection = self.guard.check(int(msg.episode), int(msg.step), self.episode)
+            rejection = self.guard.check(int(msg.episode), int(msg.step), self.episode, self.step)
             if rejection is None and int(msg.step) > current + 1:
                 rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
                                             f"step {int(msg.step)} while at step {current}")
