@@ -100,13 +100,22 @@ def seconds_to_deadline(node: Node, deadline) -> float | None:
     return (ns - node.get_clock().now().nanoseconds) / 1e9
 
 
-def recheck_at_deadline(node: Node, delay: float, check: Callable[[], None]) -> None:
-    """Run `check` once when a slot's deadline passes, so a receiver stops waiting for a packet."""
-    def fire() -> None:
-        node.destroy_timer(timer)
-        check()
+def awaiting_announced(node: Node, slot, missing: bool, retry: Callable[[], None]) -> bool:
+    """True while packets the slot announced as sent are still missing and may yet arrive.
 
-    timer = node.create_timer(max(delay, 0.0) + 1e-4, fire)
+    Lockstep (no deadline) waits however long it takes; realtime waits until the slot's
+    deadline, and `retry` runs once it passes so the receiver goes on with what it has.
+    """
+    left = seconds_to_deadline(node, slot.deadline)
+    if not missing or (left is not None and left <= 0):
+        return False
+    if left is not None:
+        def fire() -> None:
+            node.destroy_timer(timer)
+            retry()
+
+        timer = node.create_timer(left + 1e-4, fire)
+    return True
 
 
 def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], None], period: float = 0.05) -> None:

@@ -17,10 +17,10 @@ from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
     QosChooser,
+    awaiting_announced,
     control_qos,
     limb_topic,
     param,
-    recheck_at_deadline,
     seconds_to_deadline,
     spin,
     stamp,
@@ -99,12 +99,9 @@ class CoordinatorNode(Node):
         step = int(slot.step)
         expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
         missing = [i for i in expected if i not in self.pending or self.pending[i].step != step]
-        left = seconds_to_deadline(self, slot.deadline)
-        if missing and (left is None or left > 0):
-            if left is not None:
-                recheck_at_deadline(self, left, self._try_coordinate)
+        if awaiting_announced(self, slot, bool(missing), self._try_coordinate):
             return  # the slot says they were sent: they are on their way
-        if left is None:
+        if seconds_to_deadline(self, slot.deadline) is None:
             # Lockstep: exactly the packets the bus saw sent in this slot.
             fresh = {i: self.pending[i].payload for i in expected}
         else:

@@ -18,10 +18,10 @@ from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
     QosChooser,
+    awaiting_announced,
     control_qos,
     limb_topic,
     param,
-    recheck_at_deadline,
     seconds_to_deadline,
     spin,
     stamp,
@@ -114,12 +114,9 @@ class LimbNode(Node):
         expected = bool(slot.sent_mask >> self.limb & 1)
         pending = self.pending_down
         fresh = pending is not None and pending.step == self.step
-        left = seconds_to_deadline(self, slot.deadline)
-        if expected and not fresh and (left is None or left > 0):
-            if left is not None:
-                recheck_at_deadline(self, left, self._try_act)
+        if awaiting_announced(self, slot, expected and not fresh, self._try_act):
             return  # the slot says it was sent: it is on its way
-        if left is None:
+        if seconds_to_deadline(self, slot.deadline) is None:
             packet = pending if expected else None  # lockstep: exactly what the slot says was sent
         else:
             packet = pending  # realtime: the newest packet that arrived, late ones included
