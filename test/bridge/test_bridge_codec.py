@@ -98,3 +98,12 @@ def test_sequence_guard_refuses_stale_duplicate_and_foreign_episode():
     fresh = codec.SequenceGuard()
     assert fresh.check(0, 95, current_step=100).reason is RejectReason.STALE_STEP
     assert fresh.check(0, 99, current_step=100) is None
+
+
+def test_a_receiver_admits_each_good_packet_once_and_refuses_the_future():
+    guard = codec.SequenceGuard()
+    where = dict(expected_limb=2, expected_direction=Direction.DESCENDING, current_episode=1)
+    assert guard.admit(_packet(), current_step=37, **where) is None
+    assert guard.admit(_packet(), current_step=37, **where).reason is RejectReason.DUPLICATE_STEP
+    assert guard.admit(_packet(step=39, metadata=39 % 16), current_step=37, **where).reason is RejectReason.FUTURE_STEP
+    assert guard.admit(_packet(limb=1), current_step=37, **where).reason is RejectReason.LIMB_MISMATCH

@@ -180,6 +180,21 @@ class SequenceGuard:
     def accept(self, episode: int, step: int) -> None:
         self._last = (episode, step)
 
+    def admit(self, msg: Any, *, expected_limb: int, expected_direction: Direction,
+              current_episode: int | None, current_step: int | None) -> Rejection | None:
+        """A receiver's whole check of one packet: `validate`, then stale, duplicate, foreign
+        episode and future step (more than one step ahead of `current_step`); an accepted
+        packet is remembered. Returns why the packet was refused, or None."""
+        rejection = validate(msg, expected_limb=expected_limb, expected_direction=expected_direction)
+        episode, step = int(msg.episode), int(msg.step)
+        if rejection is None:
+            rejection = self.check(episode, step, current_episode, current_step)
+        if rejection is None and current_step is not None and step > current_step + 1:
+            rejection = Rejection(RejectReason.FUTURE_STEP, f"step {step} while at step {current_step}")
+        if rejection is None:
+            self.accept(episode, step)
+        return rejection
+
     def reset(self) -> None:
         self._last = None
 

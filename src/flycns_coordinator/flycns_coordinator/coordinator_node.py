@@ -78,17 +78,12 @@ class CoordinatorNode(Node):
         self._try_coordinate()
 
     def on_ascending(self, limb: int, msg: BusPacket) -> None:
-        rejection = codec.validate(msg, expected_limb=limb, expected_direction=Direction.ASCENDING)
-        if rejection is None:
-            rejection = self.seq_guards[limb].check(int(msg.episode), int(msg.step), self.episode,
-                                                    None if self.body is None else int(self.body.step))
-        if rejection is None and self.body is not None and int(msg.step) > int(self.body.step) + 1:
-            rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
-                                        f"step {int(msg.step)} while at step {int(self.body.step)}")
+        rejection = self.seq_guards[limb].admit(
+            msg, expected_limb=limb, expected_direction=Direction.ASCENDING, current_episode=self.episode,
+            current_step=None if self.body is None else int(self.body.step))
         if rejection is not None:
             self.bus.reject(f"ascending packet on limb {limb} refused: {rejection}")
             return
-        self.seq_guards[limb].accept(int(msg.episode), int(msg.step))
         self.pending[limb] = codec.decode(msg)
         self._try_coordinate()
 

@@ -93,17 +93,12 @@ class LimbNode(Node):
         self._try_act()
 
     def on_descending(self, msg: BusPacket) -> None:
-        rejection = codec.validate(msg, expected_limb=self.limb, expected_direction=Direction.DESCENDING)
-        if rejection is None:
-            current = self.step if self.step is not None else -1
-            rejection = self.guard.check(int(msg.episode), int(msg.step), self.episode, self.step)
-            if rejection is None and int(msg.step) > current + 1:
-                rejection = codec.Rejection(codec.RejectReason.FUTURE_STEP,
-                                            f"step {int(msg.step)} while at step {current}")
+        rejection = self.guard.admit(msg, expected_limb=self.limb, expected_direction=Direction.DESCENDING,
+                                     current_episode=self.episode,
+                                     current_step=self.step if self.step is not None else -1)
         if rejection is not None:
             self.bus.reject(f"descending packet refused: {rejection}")
             return
-        self.guard.accept(int(msg.episode), int(msg.step))
         self.pending_down = codec.decode(msg)
         self._try_act()
 
