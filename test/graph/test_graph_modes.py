@@ -23,6 +23,9 @@ def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path):
     assert 0 < s["latency_ms_p50"] <= s["latency_ms_p99"] <= s["latency_ms_max"] < 100
     assert s["missed_deadline"] >= 0 and s["missed_commands"] >= 0
     assert s["falls"] == 0
+    cpu = s["cpu_ms_per_step"]  # sampled from /proc while the graph ran
+    assert set(cpu) == {"sim", "bus", "coordinator", "limb_0", "limb_1", "limb_2", "limb_3", "total"}
+    assert all(0 < v < 20 for k, v in cpu.items() if k != "total")  # 20 ms = one whole 50 Hz period
     png = plot_run(tmp_path)
     assert png.stat().st_size > 10_000
 

@@ -137,6 +137,12 @@ def test_curriculum_floor_never_exceeds_the_working_budget():
     assert c.p_min(0.05) == 1.0 and c.p_min(0.6) == 0.0 and c.working_budget(1.0) == 0.25
 
 
+def test_no_curriculum_leaves_the_gates_free_from_the_first_iteration():
+    c = CommConfig("flycns", budget=0.25, anneal_start=0.0, anneal_end=0.0)
+    assert c.p_min(0.0) == 0.0 and c.working_budget(0.0) == 0.25
+    assert CommConfig("full", anneal_start=0.0, anneal_end=0.0).p_min(0.0) == 1.0
+
+
 def test_pi_multiplier_drops_to_zero_as_soon_as_the_cost_is_under_budget():
     from flycns_learning.ppo import pi_lagrangian
 

@@ -68,6 +68,26 @@ def test_batched_env_matches_single_env_with_same_episode_id_bit_for_bit():
         np.testing.assert_array_equal(x[k : k + 1], y)
 
 
+def test_batched_step_matches_persistent_mjdata_with_its_solver_warm_start():
+    """The rollout-based step equals plain mj_step on one MjData that keeps its warm start."""
+    import mujoco
+
+    env = Go1JoystickEnv(1, replace(Go1EnvConfig(), noise_level=0.0), seed=2, num_threads=1)
+    env.reset()
+    m, d = env.model, mujoco.MjData(env.model)
+    d.qpos[:], d.qvel[:] = env.qpos[0], env.qvel[0]
+    mujoco.mj_forward(m, d)
+    worst = 0.0
+    for a in _actions(100, 1, seed=4):
+        env.step(a)
+        d.ctrl[:] = env._home_joints + env.config.action_scale * a[0]
+        mujoco.mj_step(m, d, env.config.n_substeps)
+        worst = max(worst, np.abs(env.qpos[0] - d.qpos).max(), np.abs(env.qvel[0] - d.qvel).max())
+    # not bit-exact (the warm start is recovered from velocities): ~3e-13 after 100 steps here;
+    # a zeroed warm start (mujoco.rollout's default) is off by whole rad/s within 5 steps
+    assert worst < 1e-9
+
+
 def test_nan_and_out_of_range_actions_are_clipped_and_counted():
     env = Go1JoystickEnv(2)
     env.reset()
@@ -86,7 +106,7 @@ def test_nan_and_out_of_range_actions_are_clipped_and_counted():
 def test_unstable_environment_is_reset_and_reported():
     env = Go1JoystickEnv(2, auto_reset=False)
     env.reset()
-    env.data[1].qvel[:] = 1e12
+    env.qvel[1] = 1e12
     obs, reward, done, info = env.step(np.zeros((2, 12)))
     assert info["unstable_reset"].tolist() == [False, True]
     assert info["terminated"][1] and reward[1] == 0.0

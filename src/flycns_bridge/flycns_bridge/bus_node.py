@@ -18,8 +18,8 @@ import time
 import numpy as np
 from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
+from . import wire
 from .files import atomic_write
 from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS, Direction
 from .metering import BusMeter, StepStats
@@ -27,12 +27,13 @@ from .node_common import (
     ACK_TOPIC,
     SLOT_TOPIC,
     STATS_TOPIC,
+    FlatPublisher,
     QosChooser,
     control_qos,
     limb_topic,
     param,
     spin,
-    stamp,
+    subscribe_flat,
 )
 
 ARCHITECTURES = ("modular", "central")
@@ -66,9 +67,11 @@ class BusNode(Node):
         self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
         self.stats_path = param(self, "stats_path", "", "npz file of per-step bus statistics")
         qos = QosChooser(self)
-        self.pub_slot = self.create_publisher(BusSlot, SLOT_TOPIC, control_qos())
-        self.pub_stats = self.create_publisher(BusStats, STATS_TOPIC, 100)
-        self.create_subscription(SlotAck, ACK_TOPIC, self.on_ack, control_qos())
+        self.pub_slot = FlatPublisher(self, BusSlot, SLOT_TOPIC, control_qos())
+        self.pub_stats = FlatPublisher(self, BusStats, STATS_TOPIC, 100)
+        self._packet_codec = wire.codec(BusPacket)
+        subscribe_flat(self, SlotAck, ACK_TOPIC, self.on_ack, control_qos(),
+                       lambda why: self.get_logger().warning(why, throttle_duration_sec=1.0))
         self.watch = []
         for d in Direction:
             for i in range(NUM_LIMBS):
@@ -104,8 +107,7 @@ class BusNode(Node):
     # -- schedule ------------------------------------------------------------------------------
     def _slot(self, phase: int, step: int, mask: int = 0, deadline: float | None = None) -> None:
         """Publish a slot; `deadline` (perf_counter seconds) bounds the receivers' wait (realtime)."""
-        slot = BusSlot(episode=self.episode, step=step, phase=phase, sent_mask=mask)
-        stamp(self, slot.header)
+        slot = self.pub_slot.new(episode=self.episode, step=step, phase=phase, sent_mask=mask)
         if deadline is not None:
             wall = self.get_clock().now().nanoseconds + int((deadline - time.perf_counter()) * 1e9)
             slot.deadline.sec, slot.deadline.nanosec = divmod(wall, 1_000_000_000)
@@ -251,8 +253,8 @@ class BusNode(Node):
     # -- metering ------------------------------------------------------------------------------
     def on_packet(self, direction: Direction, limb: int, raw: bytes) -> None:
         try:
-            msg = deserialize_message(raw, BusPacket)
-        except Exception as exc:  # a foreign writer on our topic: refuse, never crash the bus
+            msg = self._packet_codec.deserialize(raw)
+        except wire.WireError as exc:  # a foreign writer on our topic: refuse, never crash the bus
             self.get_logger().warning(f"undecodable packet on limb {limb} {direction.name.lower()}: {exc}")
             return
         with self.lock:
@@ -290,7 +292,7 @@ class BusNode(Node):
 
     def _publish_stats(self, s: StepStats) -> None:
         t = self.meter.totals
-        msg = BusStats(
+        msg = self.pub_stats.new(
             episode=s.episode, step=s.step,
             ascending_bits=s.bits[0], descending_bits=s.bits[1],
             ascending_packets=s.packets[0], descending_packets=s.packets[1],
@@ -305,7 +307,6 @@ class BusNode(Node):
             mean_bits_per_step=t.mean_bits_per_step,
             budget_bits_per_step=self.budget * FULL_BITS_PER_STEP,
         )
-        stamp(self, msg.header)
         self.pub_stats.publish(msg)
         self.history.append(s)
         self.close_times.append(time.monotonic())

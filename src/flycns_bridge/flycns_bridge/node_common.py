@@ -11,6 +11,7 @@ import rclpy
 from rclpy.node import Node
 
 from . import qos as qos_names
+from . import wire
 
 SLOT_TOPIC = "/bus/slot"
 ACK_TOPIC = "/bus/ack"
@@ -63,15 +64,54 @@ def control_qos():
     return qos_names.qos_profile("reliable")
 
 
+class FlatPublisher:
+    """Publisher of a control-loop message as raw CDR (flycns_bridge.wire): same type on the wire,
+    without rclpy's per-field conversion. `new()` gives a message to fill, `publish` stamps and sends it."""
+
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos) -> None:
+        self.node, self.codec = node, wire.codec(msg_type)
+        self.pub = node.create_publisher(msg_type, topic, qos)
+
+    def new(self, **fields: Any):
+        msg = self.codec.new()
+        for name, value in fields.items():
+            setattr(msg, name, value)
+        return msg
+
+    def publish(self, msg, stamped: bool = True) -> None:
+        if stamped:
+            stamp(self.node, msg.header)
+        self.pub.publish(self.codec.serialize(msg))
+
+    def get_subscription_count(self) -> int:
+        return self.pub.get_subscription_count()
+
+
+def subscribe_flat(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None], qos,
+                   on_malformed: Callable[[str], None]):
+    """Subscribe to a control-loop topic as raw CDR; `callback` gets a wire message (the type's
+    fields as attributes), `on_malformed` a description of bytes that do not decode."""
+    codec = wire.codec(msg_type)
+
+    def handle(raw: bytes) -> None:
+        try:
+            msg = codec.deserialize(raw)
+        except wire.WireError as exc:
+            on_malformed(f"malformed message on {topic}: {exc}")
+            return
+        callback(msg)
+
+    return node.create_subscription(msg_type, topic, handle, qos, raw=True)
+
+
 class BusReporter:
     """A node's voice on /bus/ack: its acks, with the bad packets it refused since the last one."""
 
     def __init__(self, node: Node, role: int, limb: int = 0) -> None:
         from flycns_msgs.msg import SlotAck
 
-        self._ack_type = SlotAck
         self.node, self.role, self.limb = node, role, limb
-        self.pub = node.create_publisher(SlotAck, ACK_TOPIC, control_qos())
+        self.pub = FlatPublisher(node, SlotAck, ACK_TOPIC, control_qos())
         self.rejected = 0
 
     def reject(self, why: str) -> None:
@@ -80,16 +120,15 @@ class BusReporter:
 
     def ack(self, episode: int | None, step: int, phase: int, sent_mask: int = 0, refused_mask: int = 0,
             episode_over: bool = False) -> None:
-        msg = self._ack_type(role=self.role, limb=self.limb, episode=episode or 0, step=int(step), phase=phase,
-                             sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected,
-                             episode_over=episode_over)
-        stamp(self.node, msg.header)
+        msg = self.pub.new(role=self.role, limb=self.limb, episode=episode or 0, step=int(step), phase=phase,
+                           sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected,
+                           episode_over=episode_over)
         self.rejected = 0
         self.pub.publish(msg)
 
 
 def stamp(node: Node, header) -> None:
-    header.stamp = node.get_clock().now().to_msg()
+    header.stamp.sec, header.stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
 
 
 def seconds_to_deadline(node: Node, deadline) -> float | None:

@@ -69,6 +69,32 @@ class Proc:
     name: str
     popen: subprocess.Popen
     log: pathlib.Path
+    cpu: list[tuple[float, float]] = field(default_factory=list)  # (monotonic s, CPU s) samples
+
+    def sample_cpu(self) -> None:
+        """Record this process's user+system CPU time (Linux /proc; nothing elsewhere)."""
+        try:
+            fields = pathlib.Path(f"/proc/{self.popen.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return
+        self.cpu.append((time.monotonic(), (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS))
+
+
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def cpu_ms_per_step(procs: list[Proc], close_times: np.ndarray) -> dict[str, float]:
+    """CPU milliseconds each process spent per closed step, between the first and last step close."""
+    if len(close_times) < 2:
+        return {}
+    t0, t1 = float(close_times[0]), float(close_times[-1])
+    out = {}
+    for p in procs:
+        if len(p.cpu) < 2 or p.cpu[0][0] > t0 or p.cpu[-1][0] < t1:
+            continue  # not sampled over the whole window
+        t, c = np.array(p.cpu).T
+        out[p.name] = round(float(np.interp(t1, t, c) - np.interp(t0, t, c)) * 1e3 / (len(close_times) - 1), 3)
+    return out
 
 
 def _ros_args(node_name: str, params: dict[str, object]) -> list[str]:
@@ -213,6 +239,8 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
                 raise RuntimeError(f"node {p.name} died (exit {p.popen.returncode}); its log ends:\n{_tail(p.log)}")
             if time.monotonic() - t0 > cfg.timeout:
                 raise RuntimeError(f"the run did not finish within {cfg.timeout:.0f} s")
+            for p in procs:
+                p.sample_cpu()
             time.sleep(0.05)
         if bus.popen.returncode != 0:
             raise RuntimeError(f"the bus stopped the run (exit {bus.popen.returncode}):\n{_tail(bus.log)}")
@@ -225,6 +253,9 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
         stop(procs)
     summary = summarize(cfg.out)
     summary["wall_s"] = round(time.monotonic() - t0, 2)
+    cpu = cpu_ms_per_step(procs, np.load(cfg.out / "bus_stats.npz")["close_time"])
+    if cpu:
+        summary["cpu_ms_per_step"] = dict(cpu, total=round(sum(cpu.values()), 3))
     return summary
 
 

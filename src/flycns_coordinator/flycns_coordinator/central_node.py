@@ -15,12 +15,13 @@ from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
+    FlatPublisher,
     QosChooser,
     control_qos,
     limb_topic,
     param,
     spin,
-    stamp,
+    subscribe_flat,
     when_matched,
 )
 from flycns_bridge.policy import load_policy
@@ -33,13 +34,14 @@ class CentralNode(Node):
         policy = load_policy(param(self, "policy_dir", "", "exported policy folder (method central)"))
         self.agent = policy.central_agent()
         qos = QosChooser(self)
-        self.pub_cmd = [self.create_publisher(LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
+        self.bus = BusReporter(self, SlotAck.ROLE_CENTRAL)
+        reject = self.bus.reject
+        self.pub_cmd = [FlatPublisher(self, LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
                         for i in range(NUM_LIMBS)]
         for i in range(NUM_LIMBS):
-            self.create_subscription(LimbState, limb_topic(i, "state"), self.on_limb, qos(limb_topic(i, "state")))
-        self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
-        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.bus = BusReporter(self, SlotAck.ROLE_CENTRAL)
+            subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_limb, qos(limb_topic(i, "state")), reject)
+        subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"), reject)
+        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
         self.episode: int | None = None
         self.limbs: dict[int, LimbState] = {}
         self.body: BodyState | None = None
@@ -73,9 +75,8 @@ class CentralNode(Node):
         limb = np.stack([state_msgs.limb_obs(self.limbs[i]) for i in range(NUM_LIMBS)])
         action = self.agent.act(merge_observation(limb, state_msgs.global_obs(body)))
         for i in range(NUM_LIMBS):
-            cmd = LimbCommand(episode=self.episode, step=int(body.step), limb=i)
-            stamp(self, cmd.header)
-            cmd.action = action[i * JOINTS_PER_LIMB:(i + 1) * JOINTS_PER_LIMB].astype(np.float32)
+            cmd = self.pub_cmd[i].new(episode=self.episode, step=int(body.step), limb=i,
+                                      action=action[i * JOINTS_PER_LIMB:(i + 1) * JOINTS_PER_LIMB].astype(np.float32))
             self.pub_cmd[i].publish(cmd)
         self.limbs, self.body = {}, None
 

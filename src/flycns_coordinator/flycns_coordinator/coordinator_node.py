@@ -16,6 +16,7 @@ from flycns_bridge.bus_spec import NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
+    FlatPublisher,
     QosChooser,
     awaiting_announced,
     control_qos,
@@ -23,7 +24,7 @@ from flycns_bridge.node_common import (
     param,
     seconds_to_deadline,
     spin,
-    stamp,
+    subscribe_flat,
     when_matched,
 )
 from flycns_bridge.policy import load_policy
@@ -38,14 +39,15 @@ class CoordinatorNode(Node):
         self.agent = policy.coordinator_agent()
         self.budgets = [ChannelBudget(cap) for _ in range(NUM_LIMBS)]
         qos = QosChooser(self)
+        self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR)
+        reject = self.bus.reject
         self.pub_down = []
         for i in range(NUM_LIMBS):
             up, down = limb_topic(i, "ascending"), limb_topic(i, "descending")
-            self.pub_down.append(self.create_publisher(BusPacket, down, qos(down)))
-            self.create_subscription(BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up))
-        self.create_subscription(BodyState, "/body/state", self.on_body, qos("/body/state"))
-        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR)
+            self.pub_down.append(FlatPublisher(self, BusPacket, down, qos(down)))
+            subscribe_flat(self, BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up), reject)
+        subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"), reject)
+        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
         self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None
@@ -112,9 +114,8 @@ class CoordinatorNode(Node):
             if send[i] and not admitted:
                 refused |= 1 << i
             if admitted:
-                packet = codec.encode(BusPacket, msgs[i], episode=self.episode, step=step, limb=i,
+                packet = codec.encode(self.pub_down[i].new, msgs[i], episode=self.episode, step=step, limb=i,
                                       direction=Direction.DESCENDING)
-                stamp(self, packet.header)
                 self.pub_down[i].publish(packet)
                 sent |= 1 << i
         self.bus.ack(self.episode, step, BusSlot.PHASE_DESCEND, sent, refused)

@@ -9,7 +9,9 @@ so training, the in-process evaluator and (per node) the ROS graph run the same 
 
 Gate decisions are supplied by callables ``logits (B,4) -> g (B,4) float {0,1}``:
   * ``SampledGates`` draws them with flycns_bridge.gating.gate_decision (rollouts, evaluation);
-  * ``StoredGates`` returns gates recorded in a rollout (PPO re-evaluation: never resampled).
+  * ``StoredGates`` returns gates recorded in a rollout (PPO re-evaluation: never resampled);
+  * ``StraightThroughGates`` draws like SampledGates and passes gradients to the routers
+    (gated DAgger, gated_dagger.py).
 
 A single ROS node runs its slice of the same sequence (see policies/README.md, "Bus step"):
   limb i:       h, m_up, l_up = limb.ascend(o_i, [i]); g = gate_decision(mode, l_up[:, None],
@@ -96,6 +98,20 @@ class StoredGates:
 
     def __call__(self, logits: torch.Tensor) -> torch.Tensor:
         return self.g
+
+
+class StraightThroughGates:
+    """Gates for backpropagation through the bus: the forward value is the stochastic draw
+    (u < p, as SampledGates decides with the same uniforms u), the gradient is that of p
+    (straight-through estimator). `p` keeps the last send probabilities for the budget term."""
+
+    def __init__(self, u: torch.Tensor):
+        self.u, self.p = u, None
+
+    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
+        self.p = gating.gate_probability(logits, 0.0)
+        hard = (self.u < self.p).to(self.p.dtype)
+        return hard + self.p - self.p.detach()
 
 
 @dataclass

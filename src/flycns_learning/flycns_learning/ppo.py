@@ -84,6 +84,8 @@ class CommConfig:
     def p_min(self, progress: float) -> float:
         if not self.learned_gates:
             return 1.0
+        if self.anneal_end <= self.anneal_start:  # no curriculum: the gates are free from the start
+            return 0.0
         if progress <= self.anneal_start:
             return 1.0
         x = (progress - self.anneal_start) / max(self.anneal_end - self.anneal_start, 1e-9)

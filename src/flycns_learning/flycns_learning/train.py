@@ -22,6 +22,7 @@ from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 
 from .bus import BusState
 from .dagger import DaggerConfig, run_dagger
+from .gated_dagger import GatedDaggerConfig, run_gated_dagger
 from .model import Critic, Policy
 from .ppo import METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_update
 
@@ -36,6 +37,10 @@ class TrainConfig:
     init_checkpoint: str | None = None  # warm start (e.g. a FULL checkpoint for gated methods)
     dagger: bool = False  # path "distill+ppo" when True (or when init_checkpoint comes from one)
     dagger_cfg: DaggerConfig = field(default_factory=DaggerConfig)
+    # "full": distil with every gate open; "learned": through the gated bus with straight-through
+    # gates under the budget (gated methods; gated_dagger.py), so the routers learn before PPO starts
+    dagger_gates: str = "full"
+    gated_dagger_cfg: GatedDaggerConfig = field(default_factory=GatedDaggerConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     comm: CommConfig = field(default_factory=CommConfig)
     checkpoint_every_s: float = 120.0
@@ -48,6 +53,7 @@ class TrainConfig:
     def from_dict(d: dict) -> "TrainConfig":
         d = dict(d)
         d["dagger_cfg"] = DaggerConfig(**d.get("dagger_cfg", {}))
+        d["gated_dagger_cfg"] = GatedDaggerConfig(**d.get("gated_dagger_cfg", {}))
         d["ppo"] = PPOConfig(**d.get("ppo", {}))
         comm = dict(d.get("comm", {}))
         if "p_bio" in comm:
@@ -74,41 +80,13 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
 
 
 def snapshot_env(env) -> dict:
-    """The environment's full state: env.get_state() if it has one, else every numpy array attribute
-    plus each MjData's full integration state (mj_getState with mjSTATE_INTEGRATION, which includes
-    the solver warm start), so stepping after restore_env is bit-identical."""
-    if hasattr(env, "get_state"):
-        return dict(custom=env.get_state())
-    import copy
-
-    import mujoco
-
-    arrays = {k: v.copy() for k, v in vars(env).items() if isinstance(v, np.ndarray)}
-    obs = copy.deepcopy(getattr(env, "_obs", None))
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    phys = []
-    for m, d in zip(env._models, env._datas):
-        s = np.empty(mujoco.mj_stateSize(m, spec))
-        mujoco.mj_getState(m, d, s, spec)
-        phys.append(s)
-    return dict(arrays=arrays, obs=obs, phys=phys)
+    """The environment's full state (env.get_state()), so stepping after restore_env is bit-identical."""
+    return env.get_state()
 
 
 def restore_env(env, snap: dict | None) -> None:
-    if snap is None:
-        return
-    if "custom" in snap:
-        env.set_state(snap["custom"])
-        return
-    import mujoco
-
-    for k, v in snap["arrays"].items():
-        getattr(env, k)[...] = v
-    env._obs = snap["obs"]
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    for m, d, s in zip(env._models, env._datas, snap["phys"]):
-        mujoco.mj_setState(m, d, s, spec)
-        mujoco.mj_forward(m, d)
+    if snap is not None:
+        env.set_state(snap)
 
 
 class Trainer:
@@ -153,11 +131,14 @@ class Trainer:
             # the working budget B_t = B + (1-B) p_min is met exactly when sigmoid(logit) = B, so the
             # constraint holds from the first step and lambda need not wind up (starting at
             # sigmoid = 0.95, saturated, lambda overshot and crashed the routers).
-            b = min(max(self.cfg.comm.budget, 1e-3), 1 - 1e-3)
-            logit_b = float(np.log(b / (1 - b)))
+            # FlyCNS starts at the connectome's up/down split of the budget (mean rate still B).
+            comm = self.cfg.comm
+            split = comm.p_bio if comm.prior_beta > 0 else (0.5, 0.5)
+            logit = lambda p: float(np.log(p / (1 - p)))
+            clip = lambda p: min(max(p, 1e-3), 1 - 1e-3)
             with torch.no_grad():
-                self.policy.limb.router_up[-1].bias.fill_(logit_b)
-                self.policy.coordinator.router_down[-1].bias.fill_(logit_b)
+                self.policy.limb.router_up[-1].bias.fill_(logit(clip(2 * comm.budget * split[0])))
+                self.policy.coordinator.router_down[-1].bias.fill_(logit(clip(2 * comm.budget * split[1])))
         if "critic" in ck and ck.get("critic_trained", True):
             self.critic.load_state_dict(ck["critic"])
         h = ck.get("history", {})
@@ -224,8 +205,12 @@ class Trainer:
     def pretrain_dagger(self) -> None:
         from .teacher import TeacherMLP
 
-        info = run_dagger(self.policy, self.env, TeacherMLP(), self.cfg.dagger_cfg, self.gen, log=self.log,
-                          train_threads=self.cfg.update_threads)
+        if self.cfg.dagger_gates == "learned":
+            info = run_gated_dagger(self.policy, self.env, TeacherMLP(), self.cfg.gated_dagger_cfg, self.cfg.comm,
+                                    self.gen, log=self.log, train_threads=self.cfg.update_threads)
+        else:
+            info = run_dagger(self.policy, self.env, TeacherMLP(), self.cfg.dagger_cfg, self.gen, log=self.log,
+                              train_threads=self.cfg.update_threads)
         self.history.update(path="distill+ppo", interactions_pretrain=info["interactions"], wall_pretrain_s=info["wall_s"])
         self.obs = self.env.reset()
         n = self.obs["state"].shape[0]

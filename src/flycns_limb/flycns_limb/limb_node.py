@@ -17,6 +17,7 @@ from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
+    FlatPublisher,
     QosChooser,
     awaiting_announced,
     control_qos,
@@ -24,7 +25,7 @@ from flycns_bridge.node_common import (
     param,
     seconds_to_deadline,
     spin,
-    stamp,
+    subscribe_flat,
     when_matched,
 )
 from flycns_bridge.policy import load_policy
@@ -43,13 +44,14 @@ class LimbNode(Node):
         self.budget = ChannelBudget(cap)
         qos = QosChooser(self)
         i = self.limb
-        self.pub_up = self.create_publisher(BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
-        self.pub_cmd = self.create_publisher(LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
+        self.pub_up = FlatPublisher(self, BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
+        self.pub_cmd = FlatPublisher(self, LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
         self.bus = BusReporter(self, SlotAck.ROLE_LIMB, self.limb)
-        self.create_subscription(LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")))
-        self.create_subscription(BusPacket, limb_topic(i, "descending"), self.on_descending,
-                                 qos(limb_topic(i, "descending")))
-        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+        reject = self.bus.reject
+        subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")), reject)
+        subscribe_flat(self, BusPacket, limb_topic(i, "descending"), self.on_descending,
+                       qos(limb_topic(i, "descending")), reject)
+        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
         self.guard = codec.SequenceGuard()
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
@@ -84,9 +86,8 @@ class LimbNode(Node):
         wanted, send = send, self.budget.admit(send)
         refused = (1 << self.limb) if wanted and not send else 0
         if send:
-            packet = codec.encode(BusPacket, payload, episode=self.episode, step=step, limb=self.limb,
+            packet = codec.encode(self.pub_up.new, payload, episode=self.episode, step=step, limb=self.limb,
                                   direction=Direction.ASCENDING)
-            stamp(self, packet.header)
             self.pub_up.publish(packet)
         self.step = step
         self.bus.ack(self.episode, step, BusSlot.PHASE_ASCEND, (1 << self.limb) if send else 0, refused)
@@ -118,10 +119,8 @@ class LimbNode(Node):
         self.agent.receive_descending(None if packet is None else packet.payload)
         self.pending_down, self.act_slot = None, None
         action = self.agent.act()
-        cmd = LimbCommand(episode=self.episode, step=self.step, limb=self.limb)
-        stamp(self, cmd.header)
-        cmd.action = action.astype(np.float32)
-        self.pub_cmd.publish(cmd)
+        self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=self.step, limb=self.limb,
+                                              action=action.astype(np.float32)))
 
 
 def main(args: list[str] | None = None) -> int:

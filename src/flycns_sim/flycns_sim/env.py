@@ -1,12 +1,18 @@
 """Batched CPU MuJoCo re-implementation of Playground's Go1JoystickFlatTerrain.
 
-Physics: one persistent MjData per environment, stepped by a small thread pool in contiguous
-chunks. mj_step releases the GIL, so 2 threads give about 2x on 2 cores; persistent MjData
-also keeps MuJoCo's solver warm start between control steps as Playground does, which
-mujoco.rollout (which zeroes it on every call) would not. Measured on the 2-core development
-machine, 1024 standing environments, physics only: 12k control steps/s on 1 thread, 23k on 2
-(21k including the per-environment copies of qpos/qvel/sensordata); the rest of a step (all
-numpy, vectorized over environments) costs about 2.5 ms. scripts/bench_sim measures the whole.
+Physics: the state of every environment lives in numpy arrays (MuJoCo's FULLPHYSICS state
+vector, the solver warm start, the sensor readings), and one control step of the whole batch
+is a single ``mujoco.rollout`` call (5 substeps) on a persistent C thread pool: no Python runs
+per environment, so the GIL is never handed back and forth. A persistent MjData per
+environment stepped from Python threads gave 20k control steps/s for 1024 environments
+(physics and copies only); the rollout call gives 27k on the same 2 cores (scripts/bench_sim
+measures the whole step; the numpy part costs about 2 ms).
+
+Warm start: Playground keeps the solver's warm start (qacc of the previous substep) across
+control steps; rollout takes it as an input but does not return it. With the Euler integrator
+and implicit Euler damping disabled (this model), qvel_k = qvel_{k-1} + h * qacc_k exactly up
+to rounding, so the warm start for the next call is recovered from the last two substeps'
+velocities (error ~1e-13 of its size; asserted in test/sim/test_sim_env.py).
 
 Determinism: every random quantity is a counter-based draw (randomness.py) keyed by
 (seed, episode_id, step_in_episode), and each environment's MjData evolves only from its own
@@ -22,10 +28,9 @@ the same thing; Playground shows the pre-resample command for one step after eac
 from __future__ import annotations
 
 import copy
-from concurrent.futures import ThreadPoolExecutor
-
 import mujoco
 import numpy as np
+from mujoco import rollout
 
 from flycns_sim import commands, rewards
 from flycns_sim.config import Go1EnvConfig
@@ -45,11 +50,8 @@ from flycns_sim.randomness import (
 )
 
 _NUM_NOISY = 33  # state entries 0..32 carry noise; last action and command do not
-_INSTABILITY_WARNINGS = [
-    int(mujoco.mjtWarning.mjWARN_BADQPOS),
-    int(mujoco.mjtWarning.mjWARN_BADQVEL),
-    int(mujoco.mjtWarning.mjWARN_BADQACC),
-]
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # [time, qpos, qvel, act, history, plugin]
+_NOT_STATE = ("_qpos", "_qvel", "_control", "_out_state", "_out_sens")  # views of _state, per-step scratch
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -98,8 +100,10 @@ class Go1JoystickEnv:
         self._model = build_model(config)
         m = self._model
         self._models = [copy.copy(m) for _ in range(n)] if config.domain_randomization.enable else [m] * n
-        self._datas = [mujoco.MjData(model) for model in self._models]
         self._nsub = config.n_substeps
+        if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or not (
+                m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP):
+            raise ValueError("the warm-start recovery needs the Euler integrator with implicit damping disabled")
 
         home = m.keyframe("home")
         self._home_qpos = home.qpos.copy()
@@ -134,11 +138,13 @@ class Go1JoystickEnv:
             ]
         )
 
-        # Physics outputs gathered per environment by the worker threads.
-        self._qpos = np.zeros((n, m.nq))
-        self._qvel = np.zeros((n, m.nv))
+        # Physics state of every environment; _qpos and _qvel are views into _state.
+        self._state = np.zeros((n, mujoco.mj_stateSize(m, _STATE)))
+        self._qpos = self._state[:, 1 : 1 + m.nq]
+        self._qvel = self._state[:, 1 + m.nq : 1 + m.nq + m.nv]
+        self._warmstart = np.zeros((n, m.nv))
         self._sens = np.zeros((n, layout.nsensordata))
-        self._warnings = np.zeros((n, len(self._datas[0].warning.number)), dtype=np.int64)
+        self._diverged = np.zeros(n, dtype=bool)
         self._targets = np.tile(self._home_joints, (n, 1))
         self._xfrc = np.zeros((n, 3))
 
@@ -161,9 +167,16 @@ class Go1JoystickEnv:
         self._push_dir = np.zeros((n, 3))
         self._obs: dict[str, np.ndarray] | None = None
 
-        threads = max(1, min(num_threads, n))
-        self._chunks = [range(c[0], c[-1] + 1) for c in np.array_split(np.arange(n), threads)]
-        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._control_spec = mujoco.mjtState.mjSTATE_CTRL
+        if config.pushes.enable:
+            self._control_spec |= mujoco.mjtState.mjSTATE_XFRC_APPLIED  # layout [ctrl (nu), xfrc (nbody x 6)]
+        self._control = np.zeros((n, self._nsub, mujoco.mj_stateSize(m, self._control_spec)))
+        self._out_state = np.zeros((n, self._nsub, self._state.shape[1]))
+        self._out_sens = np.zeros((n, self._nsub, layout.nsensordata))
+        threads = min(num_threads, n)
+        self._rollout = rollout.Rollout(nthread=threads if threads > 1 else 0)  # 0: on the calling thread
+        self._thread_data = [mujoco.MjData(m) for _ in range(max(1, threads if threads > 1 else 1))]
+        self._scratch = mujoco.MjData(m)  # resets: mj_forward of a fresh state
 
     # ------------------------------------------------------------------ public API
 
@@ -177,9 +190,31 @@ class Go1JoystickEnv:
         return self._models
 
     @property
-    def data(self) -> list[mujoco.MjData]:
-        """Per-environment MjData (base pose qpos[0:7], velocities qvel[0:6], joints qpos[7:])."""
-        return self._datas
+    def qpos(self) -> np.ndarray:
+        """(N, 19) positions after the last step: base xyz, base quaternion (w, x, y, z), 12 joints.
+
+        A view: writing it changes the state the next step starts from (tests use that)."""
+        return self._qpos
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """(N, 18) velocities: base linear (world), base angular (local), 12 joints. A view."""
+        return self._qvel
+
+    @property
+    def actuator_force(self) -> np.ndarray:
+        """(N, 12) actuator forces of the last substep (the force sensors)."""
+        return self._sens[:, self._s_force]
+
+    def get_state(self) -> dict:
+        """Everything that determines the future of this batch (for exact training resume)."""
+        arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray) and k not in _NOT_STATE}
+        return dict(arrays=arrays, obs=copy.deepcopy(self._obs))
+
+    def set_state(self, snapshot: dict) -> None:
+        for k, v in snapshot["arrays"].items():
+            getattr(self, k)[...] = v
+        self._obs = copy.deepcopy(snapshot["obs"])
 
     def reset(self, episode_ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Start every environment at its episode id (the constructor's, or the given ones).
@@ -287,43 +322,34 @@ class Go1JoystickEnv:
         return self.observe(), reward.astype(np.float32), done, info
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None
 
     # ------------------------------------------------------------------ physics
 
-    def _step_chunk(self, rows: range) -> None:
-        nsub, torso = self._nsub, self._torso_id
-        pushes = self.config.pushes.enable
-        for i in rows:
-            d = self._datas[i]
-            d.ctrl[:] = self._targets[i]
-            if pushes:
-                d.xfrc_applied[torso, :3] = self._xfrc[i]
-            mujoco.mj_step(self._models[i], d, nsub)
-            self._gather(i)
-
-    def _gather(self, i: int) -> None:
-        d = self._datas[i]
-        self._qpos[i] = d.qpos
-        self._qvel[i] = d.qvel
-        self._sens[i] = d.sensordata
-        self._warnings[i] = d.warning.number  # a plain row copy; picking columns here costs 5x more
-
     def _run_physics(self) -> None:
-        if self._pool is None:
-            self._step_chunk(range(self.num_envs))
-        else:
-            for future in [self._pool.submit(self._step_chunk, rows) for rows in self._chunks]:
-                future.result()
+        nu, m = self._model.nu, self._model
+        self._control[:, :, :nu] = self._targets[:, None, :]
+        if self.config.pushes.enable:
+            torso = nu + 6 * self._torso_id
+            self._control[:, :, torso : torso + 3] = self._xfrc[:, None, :]
+        start_time = self._state[:, 0].copy()
+        self._rollout.rollout(self._models, self._thread_data, self._state, self._control, control_spec=self._control_spec,
+                              skip_checks=True, nstep=self._nsub, initial_warmstart=self._warmstart,
+                              state=self._out_state, sensordata=self._out_sens)
+        self._state[:] = self._out_state[:, -1]
+        self._sens[:] = self._out_sens[:, -1]
+        qvel = slice(1 + m.nq, 1 + m.nq + m.nv)
+        self._warmstart[:] = (self._out_state[:, -1, qvel] - self._out_state[:, -2, qvel]) / m.opt.timestep
+        # MuJoCo resets the data (time back to ~0) of a step that produced NaN/huge values
+        self._diverged = self._state[:, 0] < start_time + 0.5 * self._nsub * m.opt.timestep
 
     def _unstable(self) -> np.ndarray:
-        finite = np.isfinite(self._qpos).all(1) & np.isfinite(self._qvel).all(1) & np.isfinite(self._sens).all(1)
+        finite = np.isfinite(self._state).all(1) & np.isfinite(self._sens).all(1)
         with np.errstate(invalid="ignore"):
             fast = np.abs(self._qvel).max(1) > self.config.unstable_qvel
-        warned = self._warnings[:, _INSTABILITY_WARNINGS].sum(1) > 0
-        return ~finite | fast | warned
+        return ~finite | fast | self._diverged
 
     # ------------------------------------------------------------------ resets
 
@@ -339,16 +365,20 @@ class Go1JoystickEnv:
         qvel = np.zeros((len(rows), self._model.nv))
         qvel[:, 0:6] = symmetric(u[:, 3:9], cfg.reset_base_vel)
 
+        d = self._scratch
         for k, i in enumerate(rows):
             if cfg.domain_randomization.enable:
                 self._randomize_model(i)
-            m, d = self._models[i], self._datas[i]
+            m = self._models[i]
             mujoco.mj_resetData(m, d)
             d.qpos[:] = qpos[k]
             d.qvel[:] = qvel[k]
             d.ctrl[:] = self._home_joints
             mujoco.mj_forward(m, d)
-            self._gather(i)
+            mujoco.mj_getState(m, d, self._state[i], _STATE)
+            self._sens[i] = d.sensordata
+        self._warmstart[rows] = 0.0  # a fresh MjData's warm start
+        self._diverged[rows] = False
 
         if cfg.resample_commands:
             u = draw(self.seed, ids, zero, STREAM_COMMAND_INIT, 4)

@@ -49,8 +49,8 @@ class EpisodeRecorder:
             env.set_command(np.tile(scripted_command(0, dt), (n, 1)))
         env.reset(None if episode is None else np.atleast_1d(np.asarray(episode, np.int64)))
         self.episode_ids = env.episode_ids.copy()
-        self.initial_xy = np.array([d.qpos[0:2] for d in env.data])
-        self.initial_yaw = yaw_of(np.array([d.qpos[3:7] for d in env.data]))
+        self.initial_xy = env.qpos[:, 0:2].copy()
+        self.initial_yaw = yaw_of(env.qpos[:, 3:7])
         self._log: dict[str, list[np.ndarray]] = {
             k: [] for k in ("base_xy", "yaw", "command", "velocity", "failed", "qpos", "action")}
         self._extra: dict[str, list[np.ndarray]] = {}
@@ -72,7 +72,7 @@ class EpisodeRecorder:
         log["command"].append(info["command"])
         log["velocity"].append(np.concatenate([info["base_linvel_local"][:, :2], info["base_angvel_local"][:, 2:]], 1))
         log["failed"].append(info["terminated"])
-        log["qpos"].append(np.array([d.qpos for d in self.env.data]))
+        log["qpos"].append(self.env.qpos.copy())
         log["action"].append(actions)
         self._linvel = info["base_linvel_local"]
         for key, value in (controller_info or {}).items():

@@ -28,12 +28,14 @@ from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import (
     SLOT_TOPIC,
     BusReporter,
+    FlatPublisher,
     QosChooser,
     control_qos,
     limb_topic,
     param,
     spin,
     stamp,
+    subscribe_flat,
     when_matched,
 )
 from flycns_sim.episode import EpisodeRecorder, episode_env
@@ -58,17 +60,18 @@ class SimNode(Node):
         self.env = episode_env(self.source, noise=noise, seed=self.seed)
         self.cmd_range = np.asarray(self.env.config.command_a, dtype=np.float64)
 
-        self.pub_limb = [self.create_publisher(LimbState, limb_topic(i, "state"), qos(limb_topic(i, "state")))
+        self.pub_limb = [FlatPublisher(self, LimbState, limb_topic(i, "state"), qos(limb_topic(i, "state")))
                          for i in range(NUM_LIMBS)]
-        self.pub_body = self.create_publisher(BodyState, "/body/state", qos("/body/state"))
+        self.pub_body = FlatPublisher(self, BodyState, "/body/state", qos("/body/state"))
         self.pub_joints = self.create_publisher(JointState, "/joint_states", 10)
         self.pub_odom = self.create_publisher(Odometry, "/odom", 10)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self.bus = BusReporter(self, SlotAck.ROLE_SIM)
+        reject = self.bus.reject
         for i in range(NUM_LIMBS):
-            self.create_subscription(LimbCommand, limb_topic(i, "command"),
-                                     lambda m, i=i: self.on_command(i, m), qos(limb_topic(i, "command")))
-        self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
+            subscribe_flat(self, LimbCommand, limb_topic(i, "command"), lambda m, i=i: self.on_command(i, m),
+                           qos(limb_topic(i, "command")), reject)
+        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd_vel, 10)
         m = self.env.model
         self.joint_names = [m.joint(j).name for j in range(1, m.njnt)]
@@ -149,15 +152,14 @@ class SimNode(Node):
             self.env.set_command(self.cmd_vel.reshape(1, 3))
         obs = self.recorder.observe(self.t)["state"]
         limb, glob = split_observation(obs[0])
-        now = self.get_clock().now().to_msg()
+        body = state_msgs.fill_body_state(self.pub_body.new(episode=self.episode, step=self.t), glob)
+        stamp(self, body.header)
         for i in range(NUM_LIMBS):
-            msg = state_msgs.fill_limb_state(LimbState(episode=self.episode, step=self.t, limb=i), limb[i])
-            msg.header.stamp = now
-            self.pub_limb[i].publish(msg)
-        body = state_msgs.fill_body_state(BodyState(episode=self.episode, step=self.t), glob)
-        body.header.stamp = now
+            msg = state_msgs.fill_limb_state(self.pub_limb[i].new(episode=self.episode, step=self.t, limb=i), limb[i])
+            msg.header.stamp = body.header.stamp
+            self.pub_limb[i].publish(msg, stamped=False)
         self.state_time = time.perf_counter()
-        self.pub_body.publish(body)
+        self.pub_body.publish(body, stamped=False)
         self.bus.ack(self.episode, self.t, BusSlot.PHASE_SENSE)
         self._publish_ground_truth()
 
@@ -165,25 +167,25 @@ class SimNode(Node):
         # Observers only: skip the work while nobody listens (the control loop does not need it).
         if not any(p.get_subscription_count() for p in (self.pub_clock, self.pub_joints, self.pub_odom)):
             return
-        d = self.env.data[0]
+        qpos, qvel = self.env.qpos[0], self.env.qvel[0]
         sim_time = self.t * self.env.config.ctrl_dt
         clock = Clock()
         clock.clock.sec, clock.clock.nanosec = int(sim_time), int(round((sim_time % 1) * 1e9))
         self.pub_clock.publish(clock)
         joints = JointState(name=self.joint_names)
         stamp(self, joints.header)
-        joints.position, joints.velocity = d.qpos[7:].tolist(), d.qvel[6:].tolist()
-        joints.effort = d.actuator_force.tolist()
+        joints.position, joints.velocity = qpos[7:].tolist(), qvel[6:].tolist()
+        joints.effort = self.env.actuator_force[0].tolist()
         self.pub_joints.publish(joints)
         odom = Odometry()
         odom.header.stamp = joints.header.stamp
         odom.header.frame_id, odom.child_frame_id = "odom", "base"
         p, q = odom.pose.pose.position, odom.pose.pose.orientation
-        p.x, p.y, p.z = d.qpos[0:3].tolist()
-        q.w, q.x, q.y, q.z = d.qpos[3:7].tolist()
+        p.x, p.y, p.z = qpos[0:3].tolist()
+        q.w, q.x, q.y, q.z = qpos[3:7].tolist()
         lin, ang = odom.twist.twist.linear, odom.twist.twist.angular
         lin.x, lin.y, lin.z = self.recorder.base_linvel_local().tolist()
-        ang.x, ang.y, ang.z = d.qvel[3:6].tolist()  # free joint angular velocity is in the body frame
+        ang.x, ang.y, ang.z = qvel[3:6].tolist()  # free joint angular velocity is in the body frame
         self.pub_odom.publish(odom)
 
     def _finish_episode(self) -> None:

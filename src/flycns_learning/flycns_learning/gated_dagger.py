@@ -1,0 +1,148 @@
+"""DAgger through the gated bus: the student learns what to send and when, from the teacher's labels.
+
+Plain DAgger (dagger.py) distils with every gate open. Under a tight budget that student falls
+apart: it has learned to rely on fresh messages. Here the student collects with its own
+stochastic gates (u < p, the deployment rule) and is regressed on whole sequences, unrolling the
+bus over each collected window with straight-through gates (bus.StraightThroughGates): the
+forward pass sends exactly what the draws say, the backward pass lets the imitation error reach
+the routers through the caches. A router learns to send when the receiver's action would
+otherwise be wrong, which is what PPO's gate gradient does, at imitation-learning cost.
+
+    loss = MSE(student action, teacher action) + kappa * (C_bar - B)^2 + beta * KL(rho || p_bio)
+
+C_bar is the mean send probability over the 8 channels. A quadratic penalty holds it at the
+budget from both sides: with a Lagrange multiplier (as PPO uses) the short warm start wound
+lambda up and drove every router to a saturated 0 (seen on the test environment).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from flycns_bridge import gating
+from flycns_bridge.bus_spec import Direction
+from flycns_bridge.message_cache import AGE_CAP
+
+from .bus import BusState, GateConfig, SampledGates, StraightThroughGates, bus_step
+from .model import Policy
+from .ppo import CommConfig, kl_to_prior
+from flycns_sim.observation import split_observation
+
+
+@dataclass
+class GatedDaggerConfig:
+    iterations: int = 30
+    steps_per_iter: int = 20  # collected window per environment = one regression sequence
+    sequences_per_batch: int = 64
+    max_sequences_per_iter: int = 4096  # regression work per iteration (sequences drawn)
+    lr: float = 5e-4
+    budget_weight: float = 20.0  # kappa
+
+
+@dataclass
+class Window:
+    """One iteration's collection: (T, N, ...) tensors, and the caches before its first step."""
+
+    state: torch.Tensor
+    label: torch.Tensor
+    done: torch.Tensor  # episode ended after step t: caches reset before t + 1
+    u_up: torch.Tensor
+    u_down: torch.Tensor
+    start: BusState
+    send_rate: float  # fraction of the 8 channels that sent, over the window
+
+
+def _uniforms(seed: int, ep, direction: Direction) -> torch.Tensor:
+    return torch.from_numpy(gating.gate_uniforms(seed, ep[0], ep[1], int(direction)).astype(np.float32))
+
+
+def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateConfig, steps: int, drive_teacher: bool):
+    start, sent = bus, 0.0
+    rows = {k: [] for k in ("state", "label", "done", "u_up", "u_down")}
+    for _ in range(steps):
+        s = torch.from_numpy(obs["state"])
+        limb_obs, global_obs = split_observation(s)
+        up = SampledGates(gates, Direction.ASCENDING, *ep)
+        down = SampledGates(gates, Direction.DESCENDING, *ep)
+        out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
+        target = teacher(s)
+        sent += float(torch.cat([out.g_up, out.g_down], -1).mean())
+        rows["state"].append(s)
+        rows["label"].append(target)
+        rows["u_up"].append(_uniforms(gates.seed, ep, Direction.ASCENDING))
+        rows["u_down"].append(_uniforms(gates.seed, ep, Direction.DESCENDING))
+        obs, _, done, info = env.step((target if drive_teacher else out.action_mean).numpy())
+        done = torch.as_tensor(np.asarray(done, dtype=bool))
+        rows["done"].append(done)
+        bus = BusState(*(t.clone() for t in (out.state.up_msg, out.state.up_age, out.state.down_msg, out.state.down_age)))
+        bus.reset_rows(done)
+        ep = (np.asarray(info["episode_ids"]), np.asarray(info["step_in_episode"]))
+    window = Window(**{k: torch.stack(v) for k, v in rows.items()}, start=start, send_rate=sent / steps)
+    return window, obs, bus, ep
+
+
+def unroll(policy: Policy, state, u_up, u_down, done, start: BusState):
+    """Actions (T, B, 12) and send probabilities (T, B, 4) x 2 along collected sequences, with
+    gradients through the caches and (straight-through) the gates."""
+    bus, actions, p_up, p_down = start, [], [], []
+    for t in range(state.shape[0]):
+        limb_obs, global_obs = split_observation(state[t])
+        up, down = StraightThroughGates(u_up[t]), StraightThroughGates(u_down[t])
+        out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
+        actions.append(out.action_mean)
+        p_up.append(up.p)
+        p_down.append(down.p)
+        # episode reset: empty caches (zeros, age cap), without in-place edits of the autograd graph
+        keep, ended, s = (~done[t]).float()[:, None], done[t][:, None], out.state
+        cap = torch.tensor(AGE_CAP)
+        bus = BusState(s.up_msg * keep[..., None], torch.where(ended, cap, s.up_age),
+                       s.down_msg * keep[..., None], torch.where(ended, cap, s.down_age))
+    return torch.stack(actions), torch.stack(p_up), torch.stack(p_down)
+
+
+def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm: CommConfig, gen: torch.Generator,
+                     log=print, train_threads: int = 1) -> dict:
+    assert policy.kind == "modular" and comm.learned_gates, "gated DAgger trains the routers of a gated method"
+    params = [p for n, p in policy.named_parameters() if n != "log_std"]
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    gates = GateConfig("stochastic", p_min=0.0, seed=comm.gate_seed)
+    obs = env.reset()
+    n_env = obs["state"].shape[0]
+    bus = BusState.initial(n_env)
+    ep = (np.asarray(env.episode_ids), np.asarray(env.step_in_episode))
+    data: list[Window] = []
+    t0, interactions = time.time(), 0
+    for it in range(cfg.iterations):
+        with torch.no_grad():
+            window, obs, bus, ep = _collect(policy, env, teacher, obs, bus, ep, gates, cfg.steps_per_iter, it == 0)
+        interactions += n_env * cfg.steps_per_iter
+        data.append(window)
+        policy.state_norm.update(window.state)
+        policy.sync_normalizers()
+        rollout_threads = torch.get_num_threads()
+        torch.set_num_threads(train_threads)
+        logs = []
+        for _ in range(max(1, cfg.max_sequences_per_iter // cfg.sequences_per_batch)):
+            w = data[int(torch.randint(len(data), (1,), generator=gen))]
+            idx = torch.randint(n_env, (cfg.sequences_per_batch,), generator=gen)
+            start = w.start.index(idx)
+            a, p_up, p_down = unroll(policy, w.state[:, idx], w.u_up[:, idx], w.u_down[:, idx], w.done[:, idx], start)
+            mse = (a - w.label[:, idx]).pow(2).mean()
+            u_bar, d_bar = p_up.mean(), p_down.mean()
+            cost = 0.5 * (u_bar + d_bar)
+            loss = (mse + cfg.budget_weight * (cost - comm.budget) ** 2
+                    + comm.prior_beta * kl_to_prior(u_bar, d_bar, comm.p_bio))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            logs.append((mse.item(), cost.item()))
+        torch.set_num_threads(rollout_threads)
+        rate = window.send_rate
+        mse_i, cost_i = np.mean(logs[-20:], axis=0)
+        log(f"gated dagger it {it}: mse {mse_i:.5f} p {cost_i:.3f} sent {rate:.3f} "
+            f"interactions {interactions} wall {time.time() - t0:.1f}s")
+    return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(mse_i), send_rate=rate)

@@ -1,0 +1,55 @@
+"""DAgger: plain (all gates open) and through the gated bus with straight-through gates."""
+import numpy as np
+import torch
+
+from fake_env import FakeEnv
+from flycns_learning.bus import StraightThroughGates
+from flycns_learning.dagger import DaggerConfig, run_dagger
+from flycns_learning.gated_dagger import GatedDaggerConfig, run_gated_dagger
+from flycns_learning.model import Policy
+from flycns_learning.ppo import CommConfig
+
+
+class LinearTeacher:
+    def __init__(self, env: FakeEnv):
+        self.w = torch.from_numpy(env.w.astype(np.float32))
+
+    def __call__(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(state @ self.w)
+
+
+def _mse(lines):
+    return [float(line.split("mse ")[1].split()[0]) for line in lines]
+
+
+def test_dagger_with_full_communication_reduces_the_imitation_error():
+    torch.manual_seed(0)
+    env, lines = FakeEnv(num_envs=32), []
+    run_dagger(Policy("modular", 0.1), env, LinearTeacher(env), DaggerConfig(iterations=4, steps_per_iter=8, batch_size=128),
+               torch.Generator().manual_seed(0), log=lines.append, train_threads=1)
+    mse = _mse(lines)
+    assert mse[-1] < mse[0]
+
+
+def test_straight_through_gates_send_as_drawn_and_pass_the_probability_gradient():
+    logits = torch.tensor([[-1.0, 0.0, 1.0, 2.0]], requires_grad=True)
+    u = torch.tensor([[0.5, 0.4, 0.9, 0.1]])
+    gates = StraightThroughGates(u)
+    g = gates(logits)
+    assert g.tolist() == [[0.0, 1.0, 0.0, 1.0]]  # u < sigmoid(logit)
+    g.sum().backward()
+    p = torch.sigmoid(logits.detach())
+    torch.testing.assert_close(logits.grad, p * (1 - p))
+
+
+def test_gated_dagger_holds_the_send_rate_at_the_budget():
+    torch.manual_seed(0)
+    env, lines = FakeEnv(num_envs=32), []
+    policy = Policy("modular", 0.1)  # routers start at sigmoid(3) = 0.95, far over budget
+    cfg = GatedDaggerConfig(iterations=8, steps_per_iter=8, sequences_per_batch=16, max_sequences_per_iter=128,
+                            lr=1e-3)
+    info = run_gated_dagger(policy, env, LinearTeacher(env), cfg, CommConfig("flycns", budget=0.25),
+                            torch.Generator().manual_seed(0), log=lines.append)
+    sent = [float(line.split("sent ")[1].split()[0]) for line in lines]
+    assert sent[0] > 0.8 and 0.15 < info["send_rate"] < 0.35
+    assert np.isfinite(info["final_mse"])
