@@ -53,3 +53,9 @@ def test_gated_dagger_holds_the_send_rate_at_the_budget():
     sent = [float(line.split("sent ")[1].split()[0]) for line in lines]
     assert sent[0] > 0.8 and 0.15 < info["send_rate"] < 0.35
     assert np.isfinite(info["final_mse"])
+
+
+def test_gated_dagger_budget_falls_from_full_to_the_target_over_the_anneal_fraction():
+    cfg = GatedDaggerConfig(iterations=10, anneal=0.5)
+    assert [round(cfg.working_budget(i, 0.25), 3) for i in (0, 1, 5, 9)] == [1.0, 0.85, 0.25, 0.25]
+    assert GatedDaggerConfig(anneal=0.0).working_budget(0, 0.25) == 0.25

@@ -35,6 +35,8 @@ def audit(bag: str | pathlib.Path) -> dict:
     from flycns_msgs.msg import BusPacket, BusSlot, BusStats
     from rclpy.serialization import deserialize_message
 
+    from .node_common import SLOT_TOPICS
+
     contents = read_messages(bag)
     meter = BusMeter()
     reported: dict[tuple[int, int], object] = {}
@@ -55,7 +57,7 @@ def audit(bag: str | pathlib.Path) -> dict:
                 meter.new_episode()
             if meter.packet(msg, where[0], where[1], len(m.data), current_step=current.get(int(msg.episode))) is None:
                 per_limb[int(where[0]), where[1]] += 1
-        elif m.topic == "/bus/slot":
+        elif m.topic in SLOT_TOPICS:
             slot = deserialize_message(m.data, BusSlot)
             if slot.phase != BusSlot.PHASE_STOP:
                 current[int(slot.episode)] = max(current.get(int(slot.episode), 0), int(slot.step))

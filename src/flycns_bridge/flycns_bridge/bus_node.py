@@ -1,6 +1,6 @@
 """Bus node: the schedule of the FlyCNS bus, its meter and its statistics.
 
-It owns the step schedule (/bus/slot), hears every node's acknowledgements (/bus/ack), watches
+It owns the step schedule (/bus/slot, /bus/slot_descend, /bus/slot_act), hears every node's acknowledgements (/bus/ack), watches
 the eight packet topics as raw CDR (logical bits by the codec's rules, real wire bytes), and
 publishes /bus/stats once per closed step.
 
@@ -26,12 +26,14 @@ from .metering import BusMeter, StepStats
 from .node_common import (
     ACK_TOPIC,
     SLOT_TOPIC,
+    SLOT_TOPICS,
     STATS_TOPIC,
     FlatPublisher,
     QosChooser,
     control_qos,
     limb_topic,
     param,
+    slot_topic,
     spin,
     subscribe_flat,
 )
@@ -67,7 +69,7 @@ class BusNode(Node):
         self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
         self.stats_path = param(self, "stats_path", "", "npz file of per-step bus statistics")
         qos = QosChooser(self)
-        self.pub_slot = FlatPublisher(self, BusSlot, SLOT_TOPIC, control_qos())
+        self.pub_slot = {topic: FlatPublisher(self, BusSlot, topic, control_qos()) for topic in SLOT_TOPICS}
         self.pub_stats = FlatPublisher(self, BusStats, STATS_TOPIC, 100)
         self._packet_codec = wire.codec(BusPacket)
         subscribe_flat(self, SlotAck, ACK_TOPIC, self.on_ack, control_qos(),
@@ -107,12 +109,13 @@ class BusNode(Node):
     # -- schedule ------------------------------------------------------------------------------
     def _slot(self, phase: int, step: int, mask: int = 0, deadline: float | None = None) -> None:
         """Publish a slot; `deadline` (perf_counter seconds) bounds the receivers' wait (realtime)."""
-        slot = self.pub_slot.new(episode=self.episode, step=step, phase=phase, sent_mask=mask)
+        pub = self.pub_slot[slot_topic(phase)]
+        slot = pub.new(episode=self.episode, step=step, phase=phase, sent_mask=mask)
         if deadline is not None:
             wall = self.get_clock().now().nanoseconds + int((deadline - time.perf_counter()) * 1e9)
             slot.deadline.sec, slot.deadline.nanosec = divmod(wall, 1_000_000_000)
             self.deadlines[(self.episode, step, phase)] = deadline
-        self.pub_slot.publish(slot)
+        pub.publish(slot)
         self.last_progress = time.monotonic()
 
     def _start_episode(self) -> None:
@@ -131,8 +134,7 @@ class BusNode(Node):
                 self.finished = True
                 return
             # Discovery: start once every node listens to the slots and talks on the acks.
-            if (self.pub_slot.get_subscription_count() >= len(self.expected)
-                    and self.count_publishers(ACK_TOPIC) >= len(self.expected)):
+            if self._all_listening() and self.count_publishers(ACK_TOPIC) >= len(self.expected):
                 self._start_episode()
             return
         if self.episode is not None and not self.started >= self.expected:
@@ -147,6 +149,13 @@ class BusNode(Node):
                                     f"{self.step}: waiting for {missing}; stopping the run")
             self.exit_code = 1
             self._stop()
+
+    def _all_listening(self) -> bool:
+        """Every node hears the slots meant for it (a slot published before that is lost)."""
+        modular = self.architecture == "modular"
+        wanted = {SLOT_TOPIC: len(self.expected), slot_topic(BusSlot.PHASE_DESCEND): 1 if modular else 0,
+                  slot_topic(BusSlot.PHASE_ACT): NUM_LIMBS if modular else 0}
+        return all(self.pub_slot[t].get_subscription_count() >= n for t, n in wanted.items())
 
     def _missing(self) -> list[str]:
         if not self.started >= self.expected:

@@ -13,9 +13,19 @@ from rclpy.node import Node
 from . import qos as qos_names
 from . import wire
 
-SLOT_TOPIC = "/bus/slot"
+# Slots reach only the nodes that act on them: every delivery costs a wake-up of a process.
+SLOT_TOPIC = "/bus/slot"  # EPISODE_START, SENSE, STOP: every node
+DESCEND_SLOT_TOPIC = "/bus/slot_descend"  # DESCEND (ascending slot closed): the coordinator
+ACT_SLOT_TOPIC = "/bus/slot_act"  # ACT (descending slot closed): the limbs
+SLOT_TOPICS = (SLOT_TOPIC, DESCEND_SLOT_TOPIC, ACT_SLOT_TOPIC)
+_PHASE_TOPIC = {3: DESCEND_SLOT_TOPIC, 4: ACT_SLOT_TOPIC}  # BusSlot.PHASE_DESCEND, PHASE_ACT
 ACK_TOPIC = "/bus/ack"
 STATS_TOPIC = "/bus/stats"
+
+
+def slot_topic(phase: int) -> str:
+    """The topic a slot of `phase` (a BusSlot.PHASE_* value) is published on."""
+    return _PHASE_TOPIC.get(int(phase), SLOT_TOPIC)
 
 
 def limb_topic(limb: int, leaf: str) -> str:

@@ -22,6 +22,7 @@ from .bus_spec import NUM_LIMBS
 from .node_common import (
     ACK_TOPIC,
     SLOT_TOPIC,
+    SLOT_TOPICS,
     STATS_TOPIC,
     BusReporter,
     QosChooser,
@@ -37,7 +38,7 @@ FLUSH_PERIOD_S = 1.0
 
 def bus_topics() -> dict[str, type]:
     """The bus traffic and its control: what an audit needs."""
-    topics: dict[str, type] = {STATS_TOPIC: BusStats, SLOT_TOPIC: BusSlot, ACK_TOPIC: SlotAck}
+    topics: dict[str, type] = {STATS_TOPIC: BusStats, ACK_TOPIC: SlotAck, **{t: BusSlot for t in SLOT_TOPICS}}
     for i in range(NUM_LIMBS):
         topics[limb_topic(i, "ascending")] = BusPacket
         topics[limb_topic(i, "descending")] = BusPacket
@@ -72,7 +73,7 @@ class RecorderNode(Node):
         self.bag = BagWriter(folder)
         self.subs = []
         for topic, cls in (all_topics() if everything else bus_topics()).items():
-            control = topic in (SLOT_TOPIC, ACK_TOPIC)
+            control = topic in (*SLOT_TOPICS, ACK_TOPIC)
             profile = "reliable" if control else choose.overrides.get(topic, choose.default)
             spec = qos_names.parse_profile(profile)
             self.bag.add_topic(topic, _type_name(cls), qos_yaml(spec.reliable, spec.depth))

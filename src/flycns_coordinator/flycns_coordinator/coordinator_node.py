@@ -1,7 +1,7 @@
 """Coordinator node: the global controller of the FlyCNS bus.
 
 Keeps the four ascending caches from /limb_i/ascending; when the bus closes the ascending slot
-(/bus/slot DESCEND) it takes the packets the slot says were sent, computes h^G from /body/state,
+(/bus/slot_descend) it takes the packets the slot says were sent, computes h^G from /body/state,
 and sends each limb's descending message on /limb_i/descending if that limb's gate sends.
 The step logic is flycns_bridge.agents.CoordinatorAgent; this file is wiring.
 """
@@ -14,6 +14,7 @@ from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
+    DESCEND_SLOT_TOPIC,
     SLOT_TOPIC,
     BusReporter,
     FlatPublisher,
@@ -47,7 +48,8 @@ class CoordinatorNode(Node):
             self.pub_down.append(FlatPublisher(self, BusPacket, down, qos(down)))
             subscribe_flat(self, BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up), reject)
         subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"), reject)
-        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
+        for topic in (SLOT_TOPIC, DESCEND_SLOT_TOPIC):
+            subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
         self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None

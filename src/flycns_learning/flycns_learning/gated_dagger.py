@@ -10,8 +10,10 @@ otherwise be wrong, which is what PPO's gate gradient does, at imitation-learnin
 
     loss = MSE(student action, teacher action) + kappa * (C_bar - B)^2 + beta * KL(rho || p_bio)
 
-C_bar is the mean send probability over the 8 channels. A quadratic penalty holds it at the
-budget from both sides: with a Lagrange multiplier (as PPO uses) the short warm start wound
+C_bar is the mean send probability over the 8 channels and B_t the working budget, which falls
+linearly from 1 (FULL) to B over the first `anneal` fraction of the iterations: the student
+keeps walking while it learns to live with fewer messages, so the states it visits (and the
+teacher labels) stay near the gait. A quadratic penalty holds C_bar at B_t from both sides: with a Lagrange multiplier (as PPO uses) the short warm start wound
 lambda up and drove every router to a saturated 0 (seen on the test environment).
 """
 from __future__ import annotations
@@ -40,6 +42,12 @@ class GatedDaggerConfig:
     max_sequences_per_iter: int = 4096  # regression work per iteration (sequences drawn)
     lr: float = 5e-4
     budget_weight: float = 20.0  # kappa
+    anneal: float = 0.0  # fraction of the iterations over which B_t falls from 1 to B (0: B from the start)
+
+    def working_budget(self, it: int, budget: float) -> float:
+        if self.anneal <= 0:
+            return budget
+        return budget + (1.0 - budget) * max(0.0, 1.0 - it / (self.anneal * self.iterations))
 
 
 @dataclass
@@ -116,6 +124,7 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
     data: list[Window] = []
     t0, interactions = time.time(), 0
     for it in range(cfg.iterations):
+        budget_t = cfg.working_budget(it, comm.budget)
         with torch.no_grad():
             window, obs, bus, ep = _collect(policy, env, teacher, obs, bus, ep, gates, cfg.steps_per_iter, it == 0)
         interactions += n_env * cfg.steps_per_iter
@@ -133,7 +142,7 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
             mse = (a - w.label[:, idx]).pow(2).mean()
             u_bar, d_bar = p_up.mean(), p_down.mean()
             cost = 0.5 * (u_bar + d_bar)
-            loss = (mse + cfg.budget_weight * (cost - comm.budget) ** 2
+            loss = (mse + cfg.budget_weight * (cost - budget_t) ** 2
                     + comm.prior_beta * kl_to_prior(u_bar, d_bar, comm.p_bio))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -143,6 +152,6 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
         torch.set_num_threads(rollout_threads)
         rate = window.send_rate
         mse_i, cost_i = np.mean(logs[-20:], axis=0)
-        log(f"gated dagger it {it}: mse {mse_i:.5f} p {cost_i:.3f} sent {rate:.3f} "
+        log(f"gated dagger it {it}: B_t {budget_t:.3f} mse {mse_i:.5f} p {cost_i:.3f} sent {rate:.3f} "
             f"interactions {interactions} wall {time.time() - t0:.1f}s")
     return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(mse_i), send_rate=rate)

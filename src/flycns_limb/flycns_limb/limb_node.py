@@ -2,7 +2,7 @@
 
 Each control step: its state arrives (/limb_i/state) -> ascend (encoder, message, gate; the
 packet goes on /limb_i/ascending only if the gate sends) -> ack the ascend phase -> when the
-bus closes the descending slot (/bus/slot ACT) take the descending packet if one was sent ->
+bus closes the descending slot (/bus/slot_act) take the descending packet if one was sent ->
 act -> /limb_i/command. The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
 """
 from __future__ import annotations
@@ -15,6 +15,7 @@ from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
+    ACT_SLOT_TOPIC,
     SLOT_TOPIC,
     BusReporter,
     FlatPublisher,
@@ -51,7 +52,8 @@ class LimbNode(Node):
         subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")), reject)
         subscribe_flat(self, BusPacket, limb_topic(i, "descending"), self.on_descending,
                        qos(limb_topic(i, "descending")), reject)
-        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
+        for topic in (SLOT_TOPIC, ACT_SLOT_TOPIC):
+            subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
         self.guard = codec.SequenceGuard()
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
