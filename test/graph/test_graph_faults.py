@@ -16,6 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from conftest import REPO, policy_dir
 from flycns_bridge import codec
 from flycns_bridge.bus_spec import Direction
+from flycns_bridge.node_common import DESCEND_SLOT_TOPIC
 from flycns_bringup.launcher import GraphConfig, run
 from flycns_bridge.policy import load_policy
 from flycns_bridge.qos import qos_profile
@@ -33,7 +34,7 @@ class Injector:
         rclpy.init()
         self.node = rclpy.create_node("flycns_test_injector")
         self.pub = self.node.create_publisher(BusPacket, "/limb_2/descending", qos_profile("reliable"))
-        self.node.create_subscription(BusSlot, "/bus/slot", self.on_slot, qos_profile("reliable"))
+        self.node.create_subscription(BusSlot, DESCEND_SLOT_TOPIC, self.on_slot, qos_profile("reliable"))
         self.sent: list[str] = []
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
