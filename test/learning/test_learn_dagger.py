@@ -3,6 +3,7 @@ import numpy as np
 import torch
 
 from fake_env import FakeEnv
+from flycns_bridge.gating import periodic_send
 from flycns_learning.bus import StraightThroughGates
 from flycns_learning.dagger import DaggerConfig, run_dagger
 from flycns_learning.gated_dagger import GatedDaggerConfig, run_gated_dagger
@@ -59,3 +60,15 @@ def test_gated_dagger_budget_falls_from_full_to_the_target_over_the_anneal_fract
     cfg = GatedDaggerConfig(iterations=10, anneal=0.5)
     assert [round(cfg.working_budget(i, 0.25), 3) for i in (0, 1, 5, 9)] == [1.0, 0.85, 0.25, 0.25]
     assert GatedDaggerConfig(anneal=0.0).working_budget(0, 0.25) == 0.25
+
+
+def test_gated_dagger_replays_a_periodic_schedule_at_its_rates():
+    torch.manual_seed(0)
+    env, lines = FakeEnv(num_envs=16), []
+    comm = CommConfig("periodic", rate_up=0.25, rate_down=0.5)
+    cfg = GatedDaggerConfig(iterations=2, steps_per_iter=8, sequences_per_batch=8, max_sequences_per_iter=16)
+    info = run_gated_dagger(Policy("modular", 0.1), env, LinearTeacher(env), cfg, comm, torch.Generator().manual_seed(0),
+                            log=lines.append)
+    steps, limbs = np.arange(8, 16)[:, None], np.arange(4)[None]  # the second window: steps 8..15
+    expected = np.mean([periodic_send(steps, limbs, 0, 0.25).mean(), periodic_send(steps, limbs, 1, 0.5).mean()])
+    assert info["send_rate"] == expected

@@ -28,7 +28,7 @@ from flycns_bridge import gating
 from flycns_bridge.bus_spec import Direction
 from flycns_bridge.message_cache import AGE_CAP
 
-from .bus import BusState, GateConfig, SampledGates, StraightThroughGates, bus_step
+from .bus import BusState, GateConfig, SampledGates, StoredGates, StraightThroughGates, bus_step
 from .model import Policy
 from .ppo import CommConfig, kl_to_prior
 from flycns_sim.observation import split_observation
@@ -57,8 +57,10 @@ class Window:
     state: torch.Tensor
     label: torch.Tensor
     done: torch.Tensor  # episode ended after step t: caches reset before t + 1
-    u_up: torch.Tensor
+    u_up: torch.Tensor  # gate uniforms (learned gates) ...
     u_down: torch.Tensor
+    g_up: torch.Tensor  # ... and the gates they gave (a fixed schedule replays these)
+    g_down: torch.Tensor
     start: BusState
     send_rate: float  # fraction of the 8 channels that sent, over the window
 
@@ -69,7 +71,7 @@ def _uniforms(seed: int, ep, direction: Direction) -> torch.Tensor:
 
 def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateConfig, steps: int, drive_teacher: bool):
     start, sent = bus, 0.0
-    rows = {k: [] for k in ("state", "label", "done", "u_up", "u_down")}
+    rows = {k: [] for k in ("state", "label", "done", "u_up", "u_down", "g_up", "g_down")}
     for _ in range(steps):
         s = torch.from_numpy(obs["state"])
         limb_obs, global_obs = split_observation(s)
@@ -82,6 +84,8 @@ def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateCo
         rows["label"].append(target)
         rows["u_up"].append(_uniforms(gates.seed, ep, Direction.ASCENDING))
         rows["u_down"].append(_uniforms(gates.seed, ep, Direction.DESCENDING))
+        rows["g_up"].append(out.g_up)
+        rows["g_down"].append(out.g_down)
         obs, _, done, info = env.step((target if drive_teacher else out.action_mean).numpy())
         done = torch.as_tensor(np.asarray(done, dtype=bool))
         rows["done"].append(done)
@@ -92,31 +96,38 @@ def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateCo
     return window, obs, bus, ep
 
 
-def unroll(policy: Policy, state, u_up, u_down, done, start: BusState):
+def unroll(policy: Policy, state, up, down, done, start: BusState, learned: bool = True):
     """Actions (T, B, 12) and send probabilities (T, B, 4) x 2 along collected sequences, with
-    gradients through the caches and (straight-through) the gates."""
+    gradients through the caches and, for learned gates (`up`, `down` = uniforms), through the
+    gates (straight-through); a fixed schedule (`up`, `down` = the gates sent) is replayed and
+    gives no probabilities."""
     bus, actions, p_up, p_down = start, [], [], []
     for t in range(state.shape[0]):
         limb_obs, global_obs = split_observation(state[t])
-        up, down = StraightThroughGates(u_up[t]), StraightThroughGates(u_down[t])
-        out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
+        gu, gd = ((StraightThroughGates(up[t]), StraightThroughGates(down[t])) if learned
+                  else (StoredGates(up[t]), StoredGates(down[t])))
+        out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, gu, gd)
         actions.append(out.action_mean)
-        p_up.append(up.p)
-        p_down.append(down.p)
+        if learned:
+            p_up.append(gu.p)
+            p_down.append(gd.p)
         # episode reset: empty caches (zeros, age cap), without in-place edits of the autograd graph
         keep, ended, s = (~done[t]).float()[:, None], done[t][:, None], out.state
         cap = torch.tensor(AGE_CAP)
         bus = BusState(s.up_msg * keep[..., None], torch.where(ended, cap, s.up_age),
                        s.down_msg * keep[..., None], torch.where(ended, cap, s.down_age))
+    if not learned:
+        return torch.stack(actions), None, None
     return torch.stack(actions), torch.stack(p_up), torch.stack(p_down)
 
 
 def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm: CommConfig, gen: torch.Generator,
                      log=print, train_threads: int = 1) -> dict:
-    assert policy.kind == "modular" and comm.learned_gates, "gated DAgger trains the routers of a gated method"
+    assert policy.kind == "modular" and comm.method in ("asym", "flycns", "periodic"), "gated DAgger needs a gated method"
+    learned = comm.learned_gates
     params = [p for n, p in policy.named_parameters() if n != "log_std"]
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    gates = GateConfig("stochastic", p_min=0.0, seed=comm.gate_seed)
+    gates = GateConfig("stochastic", p_min=0.0, seed=comm.gate_seed) if learned else comm.gate_config(1.0)
     obs = env.reset()
     n_env = obs["state"].shape[0]
     bus = BusState.initial(n_env)
@@ -138,12 +149,15 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
             w = data[int(torch.randint(len(data), (1,), generator=gen))]
             idx = torch.randint(n_env, (cfg.sequences_per_batch,), generator=gen)
             start = w.start.index(idx)
-            a, p_up, p_down = unroll(policy, w.state[:, idx], w.u_up[:, idx], w.u_down[:, idx], w.done[:, idx], start)
+            up, down = (w.u_up, w.u_down) if learned else (w.g_up, w.g_down)
+            a, p_up, p_down = unroll(policy, w.state[:, idx], up[:, idx], down[:, idx], w.done[:, idx], start, learned)
             mse = (a - w.label[:, idx]).pow(2).mean()
-            u_bar, d_bar = p_up.mean(), p_down.mean()
-            cost = 0.5 * (u_bar + d_bar)
-            loss = (mse + cfg.budget_weight * (cost - budget_t) ** 2
-                    + comm.prior_beta * kl_to_prior(u_bar, d_bar, comm.p_bio))
+            loss, cost = mse, torch.tensor(w.send_rate)
+            if learned:
+                u_bar, d_bar = p_up.mean(), p_down.mean()
+                cost = 0.5 * (u_bar + d_bar)
+                loss = (mse + cfg.budget_weight * (cost - budget_t) ** 2
+                        + comm.prior_beta * kl_to_prior(u_bar, d_bar, comm.p_bio))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 1.0)
