@@ -211,7 +211,8 @@ class Trainer:
         else:
             info = run_dagger(self.policy, self.env, TeacherMLP(), self.cfg.dagger_cfg, self.gen, log=self.log,
                               train_threads=self.cfg.update_threads)
-        self.history.update(path="distill+ppo", interactions_pretrain=info["interactions"], wall_pretrain_s=info["wall_s"])
+        path = "gated-distill+ppo" if self.cfg.dagger_gates == "learned" else "distill+ppo"
+        self.history.update(path=path, interactions_pretrain=info["interactions"], wall_pretrain_s=info["wall_s"])
         self.obs = self.env.reset()
         n = self.obs["state"].shape[0]
         self.ep_steps = self._initial_ep_steps(n)
