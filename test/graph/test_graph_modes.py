@@ -1,4 +1,5 @@
-"""Realtime timing, the /cmd_vel command source, and a recorder killed mid-run."""
+"""Realtime timing, the /cmd_vel command source, a recorder killed mid-run, SCHED_FIFO nodes."""
+import os
 import threading
 import time
 
@@ -11,7 +12,7 @@ from rclpy.executors import SingleThreadedExecutor
 from conftest import policy_dir
 from flycns_bridge.audit import audit
 from flycns_bridge.bag import read_messages
-from flycns_bringup.launcher import GraphConfig, run
+from flycns_bringup.launcher import GraphConfig, check_rt_priority, run
 from flycns_bringup.plot_run import plot_run
 
 
@@ -76,3 +77,19 @@ def test_a_killed_recorder_leaves_a_readable_bag(tmp_path):
     assert len(contents.messages) > 100
     report = audit(bag)
     assert report["truncated"] and report["packets"] > 0
+
+
+def test_rt_priority_puts_every_node_under_sched_fifo_or_refuses_before_starting(tmp_path):
+    with pytest.raises(ValueError, match="outside"):
+        check_rt_priority(500)
+    try:
+        check_rt_priority(10)
+    except ValueError as exc:  # an unprivileged machine: the refusal must say why
+        assert "permission" in str(exc)
+        return
+    policies = {}
+    s = run(GraphConfig(policy=policy_dir("full"), out=tmp_path, steps=100, rt_priority=10),
+            on_start=lambda procs: policies.update({p.name: os.sched_getscheduler(p.popen.pid) for p in procs}))
+    assert s["steps"] == 100 and s["falls"] == 0
+    assert len(policies) == 7 and set(policies.values()) == {os.SCHED_FIFO}
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO  # the launcher itself is left as it was

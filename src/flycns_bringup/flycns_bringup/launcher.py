@@ -61,6 +61,7 @@ class GraphConfig:
     qos_overrides: str = ""
     hard_cap_bits: float = 0.0
     timeout: float = 600.0
+    rt_priority: int = 0  # > 0: every node runs SCHED_FIFO at this priority (Linux, needs the privilege)
     extra_params: dict[str, dict[str, str]] = field(default_factory=dict)
 
 
@@ -176,10 +177,39 @@ def start(cfg: GraphConfig) -> list[Proc]:
         log = cfg.out / "logs" / f"{name}.log"
         with open(log, "wb") as f:
             popen = subprocess.Popen([exe, *_ros_args(name, params)], stdout=f, stderr=subprocess.STDOUT,
-                                     env=_process_env(cfg, name, params), start_new_session=True)
+                                     env=_process_env(cfg, name, params), start_new_session=True,
+                                     preexec_fn=_realtime_scheduling(cfg.rt_priority))
         procs.append(Proc(name, popen, log))
     (cfg.out / "pids.json").write_text(json.dumps({p.name: p.popen.pid for p in procs}, indent=1))
     return procs
+
+
+def check_rt_priority(priority: int) -> None:
+    """Raise ValueError, before anything starts, if this process may not use SCHED_FIFO `priority`."""
+    if priority <= 0:
+        return
+    if not hasattr(os, "SCHED_FIFO"):
+        raise ValueError("--rt-priority needs Linux real-time scheduling (os.SCHED_FIFO)")
+    low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not low <= priority <= high:
+        raise ValueError(f"--rt-priority {priority} outside SCHED_FIFO's {low}..{high}")
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise ValueError("--rt-priority: no permission for SCHED_FIFO (root or CAP_SYS_NICE, or an rtprio limit)") from None
+    os.sched_setscheduler(0, before[0], before[1])
+
+
+def _realtime_scheduling(priority: int) -> Callable[[], None] | None:
+    """A preexec hook that puts the child (and so every thread it starts) under SCHED_FIFO.
+
+    A woken FIFO node runs at once and until it blocks, instead of waiting out the time-sharing
+    scheduler's wake-up granularity behind other processes; nodes block within a message or two,
+    and Linux keeps 5 % of each second for everything else (sched_rt_runtime_us)."""
+    if priority <= 0:
+        return None
+    return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
 def stop(procs: list[Proc], grace: float = 5.0) -> None:
@@ -332,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hard-cap-bits", type=float, default=0.0, help="hard budget cap, bits/step (0 = off)")
     ap.add_argument("--out", type=pathlib.Path, default=root / "runs" / "graph", help="run folder")
     ap.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="run every node SCHED_FIFO at this priority (1-99; Linux, root or CAP_SYS_NICE)")
     ap.add_argument("--plot", action="store_true", help="also draw the paths into OUT/trajectory.png")
     a = ap.parse_args(argv)
     try:
@@ -340,7 +372,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = GraphConfig(policy=a.policy or default_policy(root), out=a.out, timing=a.timing, commands=a.commands,
                           episodes=a.episodes, steps=a.steps, seed=a.seed, noise=not a.no_noise, record=a.record,
                           record_all=a.record_all, qos=a.qos, qos_overrides=a.qos_overrides,
-                          hard_cap_bits=a.hard_cap_bits, timeout=a.timeout)
+                          hard_cap_bits=a.hard_cap_bits, timeout=a.timeout, rt_priority=a.rt_priority)
+        check_rt_priority(cfg.rt_priority)
         print(f"[start_graph] {cfg.policy.name}: {cfg.timing}, {cfg.commands} commands, episodes {cfg.episodes}, "
               f"{cfg.steps} steps; logs in {cfg.out / 'logs'}", file=sys.stderr)
         summary = run(cfg)
