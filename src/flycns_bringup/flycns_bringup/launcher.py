@@ -84,17 +84,32 @@ class Proc:
 _CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
-def cpu_ms_per_step(procs: list[Proc], close_times: np.ndarray) -> dict[str, float]:
-    """CPU milliseconds each process spent per closed step, between the first and last step close."""
+CPU_END_TOLERANCE_S = 0.25  # a node exits right after the last step: its last sample may precede it
+
+
+def cpu_ms_per_step(procs: list[Proc], close_times: np.ndarray) -> dict:
+    """CPU milliseconds each process spent per closed step, between the first and last step close.
+
+    A node exits as soon as the run is over, so its last sample may come just before the last
+    close; a sample within CPU_END_TOLERANCE_S of it stands in for it (the node had no steps left
+    to work on). `total` is given only when every process was measured; otherwise `unmeasured`
+    names the ones that were not (the launcher was starved of CPU, e.g. by SCHED_FIFO nodes).
+    """
     if len(close_times) < 2:
         return {}
     t0, t1 = float(close_times[0]), float(close_times[-1])
-    out = {}
+    out: dict = {}
+    missing = []
     for p in procs:
-        if len(p.cpu) < 2 or p.cpu[0][0] > t0 or p.cpu[-1][0] < t1:
-            continue  # not sampled over the whole window
+        if len(p.cpu) < 2 or p.cpu[0][0] > t0 or p.cpu[-1][0] < t1 - CPU_END_TOLERANCE_S:
+            missing.append(p.name)
+            continue
         t, c = np.array(p.cpu).T
         out[p.name] = round(float(np.interp(t1, t, c) - np.interp(t0, t, c)) * 1e3 / (len(close_times) - 1), 3)
+    if missing:
+        out["unmeasured"] = missing
+    elif out:
+        out["total"] = round(sum(out.values()), 3)
     return out
 
 
@@ -271,7 +286,7 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
                 raise RuntimeError(f"the run did not finish within {cfg.timeout:.0f} s")
             for p in procs:
                 p.sample_cpu()
-            time.sleep(0.05)
+            time.sleep(0.02)
         if bus.popen.returncode != 0:
             raise RuntimeError(f"the bus stopped the run (exit {bus.popen.returncode}):\n{_tail(bus.log)}")
         # Let the other nodes see STOP and flush their files.
@@ -285,7 +300,7 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
     summary["wall_s"] = round(time.monotonic() - t0, 2)
     cpu = cpu_ms_per_step(procs, np.load(cfg.out / "bus_stats.npz")["close_time"])
     if cpu:
-        summary["cpu_ms_per_step"] = dict(cpu, total=round(sum(cpu.values()), 3))
+        summary["cpu_ms_per_step"] = cpu
     return summary
 
 
