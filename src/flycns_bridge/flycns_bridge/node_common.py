@@ -85,6 +85,8 @@ class FlatPublisher:
     def new(self, **fields: Any):
         msg = self.codec.new()
         for name, value in fields.items():
+            if not hasattr(msg, name):  # a typo would otherwise be dropped silently by serialize
+                raise AttributeError(f"{self.codec.name} has no field {name!r}")
             setattr(msg, name, value)
         return msg
 
