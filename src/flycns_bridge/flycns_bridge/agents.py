@@ -56,6 +56,21 @@ def _torch():
     return torch
 
 
+WARM_UP_CALLS = 3
+
+
+def _warm_up(call) -> None:
+    """Run a TorchScript call a few times on zeros before the first real step.
+
+    The profiling executor runs the first calls of a method in profiling mode and then builds its
+    optimized plan, which made the first control steps several times slower than the rest (late
+    packets at the start of every realtime run). The kernels are the same, so results are not changed."""
+    torch = _torch()
+    with torch.no_grad():
+        for _ in range(WARM_UP_CALLS):
+            call(torch)
+
+
 class LimbAgent:
     """One limb: encoder, ascending message and gate, descending cache, motor head."""
 
@@ -67,6 +82,9 @@ class LimbAgent:
         self.gate = gate
         self._limb_id = _torch().tensor([limb], dtype=_torch().int64)
         self._limbs = np.array([limb])
+        width = limb_module.obs_mean.shape[-1]  # the artifact's own input width (normalizer buffer)
+        _warm_up(lambda t: limb_module.act(limb_module.ascend(t.zeros(1, width), self._limb_id)[0],
+                                           t.zeros(1, PAYLOAD_FLOATS), t.full((1,), message_cache.AGE_CAP)))
         self.reset(0)
 
     def reset(self, episode: int) -> None:
@@ -112,6 +130,9 @@ class CoordinatorAgent:
         self.module = coordinator_module
         self.gate = gate
         self._limbs = np.arange(NUM_LIMBS)
+        width = coordinator_module.obs_mean.shape[-1]
+        _warm_up(lambda t: coordinator_module.coordinate(t.zeros(1, width), t.zeros(1, NUM_LIMBS, PAYLOAD_FLOATS),
+                                                         t.full((1, NUM_LIMBS), message_cache.AGE_CAP)))
         self.reset(0)
 
     def reset(self, episode: int) -> None:
@@ -144,6 +165,7 @@ class CentralAgent:
 
     def __init__(self, central_module: Any) -> None:
         self.module = central_module
+        _warm_up(lambda t: central_module(t.zeros(1, central_module.obs_mean.shape[-1])))
 
     def reset(self, episode: int) -> None:
         self.episode = episode
