@@ -1,9 +1,10 @@
-"""Policy folders: what a node refuses to start with, and why.
+"""Policy folders: what a node refuses to start with, and why; warming the artifacts up.
 
 (That the per-node agents compute the training step is test/learning/test_learn_evaluator.py.)
 """
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -44,3 +45,24 @@ def test_policy_folder_errors_name_the_file_and_the_defect(tmp_path, gated_polic
         load_policy(bad).limb_agent(0)
     with pytest.raises(PolicyError, match="coordinator.pt: missing artifact"):
         load_policy(bad).coordinator_agent()
+
+
+def test_warming_up_the_artifacts_leaves_every_output_unchanged(gated_policy, monkeypatch):
+    from flycns_bridge import agents
+
+    rng = np.random.default_rng(0)
+    limb_obs, global_obs = rng.normal(size=(30, 9)).astype(np.float32), rng.normal(size=(30, 12)).astype(np.float32)
+
+    def run(calls: int) -> np.ndarray:
+        monkeypatch.setattr(agents, "WARM_UP_CALLS", calls)
+        policy = load_policy(gated_policy)  # fresh modules: no earlier calls
+        limb, coordinator, out = policy.limb_agent(1), policy.coordinator_agent(), []
+        for t in range(30):
+            up, sent, _ = limb.ascend(limb_obs[t], t)
+            coordinator.receive_ascending({1: up} if sent else {})
+            down, send, _ = coordinator.coordinate(global_obs[t], t)
+            limb.receive_descending(down[1] if send[1] else None)
+            out.append(np.concatenate([limb.act(), up, down.ravel(), [sent], send]))
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(0), run(agents.WARM_UP_CALLS))
