@@ -95,3 +95,12 @@ def test_descending_routers_see_the_updated_ascending_cache():
     torch.testing.assert_close(seen["msg"], m_up.reshape(b, 4, 32))
     assert (seen["age"] == 0).all()
     assert (out.state.down_age == AGE_CAP).all() and (out.state.down_msg == 0).all()
+
+
+def test_after_reset_empties_only_the_done_rows_and_leaves_its_input_intact():
+    s = BusState(torch.ones(3, 4, 32), torch.full((3, 4), 2.0), -torch.ones(3, 4, 32), torch.zeros(3, 4))
+    r = s.after_reset(torch.tensor([False, True, False]))
+    assert (r.up_msg[1] == 0).all() and (r.down_msg[1] == 0).all() and not torch.signbit(r.down_msg[1]).any()
+    assert (r.up_age[1] == AGE_CAP).all() and (r.down_age[1] == AGE_CAP).all()
+    assert torch.equal(r.up_msg[[0, 2]], s.up_msg[[0, 2]]) and torch.equal(r.down_age[[0, 2]], s.down_age[[0, 2]])
+    assert (s.up_msg == 1).all() and (s.down_age == 0).all()  # the input is unchanged

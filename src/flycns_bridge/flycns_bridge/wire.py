@@ -1,8 +1,8 @@
 """The CDR wire format of the control-loop messages, for raw publish and subscribe.
 
 rclpy converts every received message into Python objects field by field, and every sent one
-back: about 70 us per BusPacket on the development machine, more than the policy itself (see
-scripts/bench_graph's cpu_ms_per_step). The control-loop messages are flat (a std_msgs/Header,
+back; taking a BusPacket as raw bytes and unpacking it here costs about 13 us less CPU
+(scripts/bench_dds). The control-loop messages are flat (a std_msgs/Header,
 then fixed-size fields), so their CDR is a fixed struct layout after the header's frame_id.
 This module reads that layout from the generated message class (the .msg stays the one
 definition) and packs and unpacks it with `struct`; the bytes on the wire are the ones rclpy

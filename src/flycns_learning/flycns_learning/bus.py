@@ -62,10 +62,15 @@ class BusState:
         a = lambda: torch.full((batch, NUM_LIMBS), AGE_CAP)
         return BusState(z(), a(), z(), a())
 
-    def reset_rows(self, done: torch.Tensor) -> None:
-        """Episode start for the rows with done=True (in place)."""
-        for t, v in ((self.up_msg, 0.0), (self.up_age, AGE_CAP), (self.down_msg, 0.0), (self.down_age, AGE_CAP)):
-            t[done] = v
+    def after_reset(self, done: torch.Tensor) -> "BusState":
+        """These caches with the rows done=True back at episode start (zeros, age cap).
+
+        A new state: the inputs are left as they are, so stored rollout caches and the autograd
+        graph of an unrolled window (gated_dagger) stay intact."""
+        rows = done.reshape(-1, 1)
+        msg = lambda t: torch.where(rows[..., None], torch.zeros((), dtype=t.dtype), t)
+        age = lambda t: torch.where(rows, torch.tensor(AGE_CAP, dtype=t.dtype), t)
+        return BusState(msg(self.up_msg), age(self.up_age), msg(self.down_msg), age(self.down_age))
 
     def detached(self) -> "BusState":
         return BusState(self.up_msg.detach(), self.up_age.detach(), self.down_msg.detach(), self.down_age.detach())

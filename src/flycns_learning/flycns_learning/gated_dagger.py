@@ -26,7 +26,6 @@ import torch
 
 from flycns_bridge import gating
 from flycns_bridge.bus_spec import Direction
-from flycns_bridge.message_cache import AGE_CAP
 
 from .bus import BusState, GateConfig, SampledGates, StoredGates, StraightThroughGates, bus_step
 from .model import Policy
@@ -89,8 +88,7 @@ def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateCo
         obs, _, done, info = env.step((target if drive_teacher else out.action_mean).numpy())
         done = torch.as_tensor(np.asarray(done, dtype=bool))
         rows["done"].append(done)
-        bus = BusState(*(t.clone() for t in (out.state.up_msg, out.state.up_age, out.state.down_msg, out.state.down_age)))
-        bus.reset_rows(done)
+        bus = out.state.after_reset(done)
         ep = (np.asarray(info["episode_ids"]), np.asarray(info["step_in_episode"]))
     window = Window(**{k: torch.stack(v) for k, v in rows.items()}, start=start, send_rate=sent / steps)
     return window, obs, bus, ep
@@ -111,11 +109,7 @@ def unroll(policy: Policy, state, up, down, done, start: BusState, learned: bool
         if learned:
             p_up.append(gu.p)
             p_down.append(gd.p)
-        # episode reset: empty caches (zeros, age cap), without in-place edits of the autograd graph
-        keep, ended, s = (~done[t]).float()[:, None], done[t][:, None], out.state
-        cap = torch.tensor(AGE_CAP)
-        bus = BusState(s.up_msg * keep[..., None], torch.where(ended, cap, s.up_age),
-                       s.down_msg * keep[..., None], torch.where(ended, cap, s.down_age))
+        bus = out.state.after_reset(done[t])
     if not learned:
         return torch.stack(actions), None, None
     return torch.stack(actions), torch.stack(p_up), torch.stack(p_down)

@@ -204,8 +204,7 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
                      ("reward", reward), ("done", done_t.float())):
             buf[k].append(v)
         if modular and done_t.any():
-            bus = BusState(bus.up_msg.clone(), bus.up_age.clone(), bus.down_msg.clone(), bus.down_age.clone())
-            bus.reset_rows(done_t)
+            bus = bus.after_reset(done_t)
         episode_ids, steps = np.asarray(info["episode_ids"]), np.asarray(info["step_in_episode"])
         if tracker is not None:
             tracker["ret"] += env_reward

@@ -79,16 +79,6 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
                           seed=cfg.seed if seed is None else seed, num_threads=cfg.env_threads)
 
 
-def snapshot_env(env) -> dict:
-    """The environment's full state (env.get_state()), so stepping after restore_env is bit-identical."""
-    return env.get_state()
-
-
-def restore_env(env, snap: dict | None) -> None:
-    if snap is not None:
-        env.set_state(snap)
-
-
 class Trainer:
     def __init__(self, cfg: TrainConfig, env_factory=None, log=print):
         self.cfg, self.log = cfg, log
@@ -148,7 +138,7 @@ class Trainer:
 
     # ---- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        env_state = snapshot_env(self.env)
+        env_state = self.env.get_state()  # stepping after set_state is bit-identical
         return dict(config=asdict(self.cfg), policy=self.policy.state_dict(), critic=self.critic.state_dict(),
                     opt=self.opt.state_dict(), lam=self.lam, lam_integral=self.lam_integral, iteration=self.iteration, env_steps=self.env_steps,
                     wall=self.wall, gen=self.gen.get_state(), env_state=env_state, obs=self.obs,
@@ -171,7 +161,7 @@ class Trainer:
             self.ep_steps = self._initial_ep_steps(n)
             self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
             return
-        restore_env(self.env, ck["env_state"])
+        self.env.set_state(ck["env_state"])
         self.tracker = ck["tracker"]
         self.obs = ck["obs"]
         self.bus = None if ck["bus"] is None else BusState(*ck["bus"])
