@@ -10,13 +10,12 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from flycns_msgs.msg import BusPacket, BusSlot
+from flycns_msgs.msg import BodyState, BusPacket
 from rclpy.executors import SingleThreadedExecutor
 
 from conftest import REPO, policy_dir
 from flycns_bridge import codec
 from flycns_bridge.bus_spec import Direction
-from flycns_bridge.node_common import DESCEND_SLOT_TOPIC
 from flycns_bringup.launcher import GraphConfig, run
 from flycns_bridge.policy import load_policy
 from flycns_bridge.qos import qos_profile
@@ -34,19 +33,19 @@ class Injector:
         rclpy.init()
         self.node = rclpy.create_node("flycns_test_injector")
         self.pub = self.node.create_publisher(BusPacket, "/limb_2/descending", qos_profile("reliable"))
-        self.node.create_subscription(BusSlot, DESCEND_SLOT_TOPIC, self.on_slot, qos_profile("reliable"))
+        self.node.create_subscription(BodyState, "/body/state", self.on_body, qos_profile("reliable"))
         self.sent: list[str] = []
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
 
-    def on_slot(self, slot: BusSlot) -> None:
-        kind = INJECT_AT.get(int(slot.step))
-        if slot.phase != BusSlot.PHASE_DESCEND or kind is None or kind in self.sent:
+    def on_body(self, body: BodyState) -> None:
+        kind = INJECT_AT.get(int(body.step))
+        if kind is None or kind in self.sent:
             return
-        step = int(slot.step) - 5 if kind == "stale" else int(slot.step)
-        msg = codec.encode(BusPacket, np.ones(32), episode=int(slot.episode), step=step, limb=2,
+        step = int(body.step) - 5 if kind == "stale" else int(body.step)
+        msg = codec.encode(BusPacket, np.ones(32), episode=int(body.episode), step=step, limb=2,
                            direction=Direction.DESCENDING)
         if kind == "nan":
             msg.payload[3] = np.nan

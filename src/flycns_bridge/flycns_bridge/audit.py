@@ -32,10 +32,10 @@ def _packet_topic(topic: str) -> tuple[Direction, int] | None:
 
 def audit(bag: str | pathlib.Path) -> dict:
     """The audit report of one bag folder (see module docstring)."""
-    from flycns_msgs.msg import BusPacket, BusSlot, BusStats
+    from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck
     from rclpy.serialization import deserialize_message
 
-    from .node_common import SLOT_TOPICS
+    from .node_common import ACK_TOPIC, SLOT_TOPICS
 
     contents = read_messages(bag)
     meter = BusMeter()
@@ -43,7 +43,7 @@ def audit(bag: str | pathlib.Path) -> dict:
     per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
     undecodable = 0
     episodes: set[int] = set()
-    current: dict[int, int] = {}  # episode -> latest step a recorded slot opened, as the bus knew it
+    current: dict[int, int] = {}  # episode -> latest step begun (slots, the sim's acks), as the bus knew it
     for m in contents.messages:
         where = _packet_topic(m.topic)
         if where is not None:
@@ -61,6 +61,10 @@ def audit(bag: str | pathlib.Path) -> dict:
             slot = deserialize_message(m.data, BusSlot)
             if slot.phase != BusSlot.PHASE_STOP:
                 current[int(slot.episode)] = max(current.get(int(slot.episode), 0), int(slot.step))
+        elif m.topic == ACK_TOPIC:
+            ack = deserialize_message(m.data, SlotAck)
+            if ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
+                current[int(ack.episode)] = max(current.get(int(ack.episode), 0), int(ack.step))
         elif m.topic == "/bus/stats":
             stats = deserialize_message(m.data, BusStats)
             reported[(int(stats.episode), int(stats.step))] = stats

@@ -1,11 +1,15 @@
 """Bus node: the schedule of the FlyCNS bus, its meter and its statistics.
 
-It owns the step schedule (/bus/slot, /bus/slot_descend, /bus/slot_act), hears every node's acknowledgements (/bus/ack), watches
-the eight packet topics as raw CDR (logical bits by the codec's rules, real wire bytes), and
-publishes /bus/stats once per closed step.
+It owns the step schedule (/bus/slot, /bus/slot_descend, /bus/slot_act), hears the nodes'
+acknowledgements (/bus/ack), watches the eight packet topics as raw CDR (logical bits by the
+codec's rules, real wire bytes), and publishes /bus/stats once per closed step.
 
-  lockstep  a slot closes when every node has acknowledged it; deterministic, as fast as the
-            machine allows.
+A sender's packet is its report that it finished its phase: a node acks only what the packets
+cannot say (it sent nothing, or not to every limb, or was refused by the cap).
+
+  lockstep  a slot closes when every sender has reported; deterministic, as fast as the machine
+            allows. The slot is published only if some packet of it was not sent: a receiver
+            holding all its packets has nothing to wait for, so it goes on without one.
   realtime  50 Hz on the wall clock; slots close at fixed offsets into the period, and a packet
             seen after its slot closed counts as a deadline miss (the receiver uses it next step).
 """
@@ -21,7 +25,7 @@ from rclpy.node import Node
 
 from . import wire
 from .files import atomic_write
-from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS, Direction
+from .bus_spec import ALL_LIMBS, FULL_BITS_PER_STEP, NUM_LIMBS, Direction
 from .metering import BusMeter, StepStats
 from .node_common import (
     ACK_TOPIC,
@@ -92,12 +96,13 @@ class BusNode(Node):
         self.episode: int | None = None
         self.step = -1
         self.started: set[str] = set()
-        self.ascended: dict[int, dict[int, SlotAck]] = {}  # step -> limb -> ack
+        self.ascended: dict[int, dict[int, bool]] = {}  # step -> limb -> sent, from packets and acks
+        self.descended: dict[int, int] = {}  # step -> descending sent mask, from packets or the coordinator's ack
+        self.ascend_closed = self.descend_closed = -1  # the last step whose slot closed, per direction
         # Steps waiting to be closed: (episode, step, episode_over, not before this monotonic time).
         self.to_close: list[tuple[int, int, bool, float]] = []
         self.acked_masks: dict[int, list[int]] = {}
-        self.deadlines: dict[tuple[int, int, int], float] = {}  # (episode, step, phase) -> perf_counter s
-        self.descended: dict[int, int] = {}  # step -> descending sent mask (realtime)
+        self.deadlines: dict[tuple[int, int, int], int] = {}  # (episode, step, phase) -> wall clock ns
         self.changed = threading.Condition(self.lock)
         self.last_progress = time.monotonic()
         self.finished = False
@@ -107,20 +112,20 @@ class BusNode(Node):
                                f"episodes {self.episodes}, waiting for {sorted(self.expected)}")
 
     # -- schedule ------------------------------------------------------------------------------
-    def _slot(self, phase: int, step: int, mask: int = 0, deadline: float | None = None) -> None:
-        """Publish a slot; `deadline` (perf_counter seconds) bounds the receivers' wait (realtime)."""
+    def _slot(self, phase: int, step: int, mask: int = 0) -> None:
+        """Publish a slot, with its deadline if the realtime schedule set one (it bounds the receivers' wait)."""
         pub = self.pub_slot[slot_topic(phase)]
         slot = pub.new(episode=self.episode, step=step, phase=phase, sent_mask=mask)
+        deadline = self.deadlines.get((self.episode, step, phase))
         if deadline is not None:
-            wall = self.get_clock().now().nanoseconds + int((deadline - time.perf_counter()) * 1e9)
-            slot.deadline.sec, slot.deadline.nanosec = divmod(wall, 1_000_000_000)
-            self.deadlines[(self.episode, step, phase)] = deadline
+            slot.deadline.sec, slot.deadline.nanosec = divmod(deadline, 1_000_000_000)
         pub.publish(slot)
         self.last_progress = time.monotonic()
 
     def _start_episode(self) -> None:
         self.episode = self.episodes[self.episode_index]
-        self.step, self.started, self.ascended = -1, set(), {}
+        self.step, self.started, self.ascended, self.descended = -1, set(), {}, {}
+        self.ascend_closed = self.descend_closed = -1
         self.meter.new_episode()
         self._slot(BusSlot.PHASE_EPISODE_START, 0)
 
@@ -197,35 +202,51 @@ class BusNode(Node):
                 if not ack.episode_over:
                     self._maybe_descend()
             elif ack.phase == BusSlot.PHASE_ASCEND:
-                # Acks of different writers are unordered: a limb's ack of step s may come
-                # before the sim's report that step s began, so keep it until then.
-                self.ascended.setdefault(int(ack.step), {})[int(ack.limb)] = ack
-                self._maybe_descend()
+                self._ascended(int(ack.step), int(ack.limb), bool(ack.sent_mask >> ack.limb & 1))
             elif ack.phase == BusSlot.PHASE_DESCEND:
-                self.descended[int(ack.step)] = int(ack.sent_mask)
-                if not self.realtime and ack.step == self.step:
-                    self.acked_masks.setdefault(self.step, [0, 0])[1] = int(ack.sent_mask)
-                    self._slot(BusSlot.PHASE_ACT, self.step, int(ack.sent_mask))
+                self._descended(int(ack.step), int(ack.sent_mask))
             self.changed.notify_all()
             self._try_close()
 
+    def _ascended(self, step: int, limb: int, sent: bool) -> None:
+        # Reports of different writers are unordered: a limb's packet of step s may come before
+        # the sim's report that step s began, so keep it until then.
+        if step > self.ascend_closed:
+            self.ascended.setdefault(step, {})[limb] = sent
+            self._maybe_descend()
+
+    def _descended(self, step: int, mask: int) -> None:
+        if step > self.descend_closed:
+            self.descended[step] = mask
+            self._maybe_act()
+
     def _maybe_descend(self) -> None:
-        acks = self.ascended.get(self.step, {})
-        if self.realtime or self.architecture != "modular" or len(acks) < NUM_LIMBS:
+        reports = self.ascended.get(self.step, {})
+        if self.realtime or self.architecture != "modular" or len(reports) < NUM_LIMBS:
             return
-        mask = 0
-        for a in acks.values():
-            mask |= a.sent_mask
+        mask = sum(int(sent) << limb for limb, sent in reports.items())
         self.acked_masks[self.step] = [mask, 0]
         del self.ascended[self.step]
-        self._slot(BusSlot.PHASE_DESCEND, self.step, mask)
+        self.ascend_closed = self.step
+        if mask != ALL_LIMBS:
+            self._slot(BusSlot.PHASE_DESCEND, self.step, mask)
+        self._maybe_act()
+
+    def _maybe_act(self) -> None:
+        if self.realtime or self.ascend_closed != self.step or self.step not in self.descended:
+            return
+        mask = self.descended.pop(self.step)
+        self.acked_masks[self.step][1] = mask
+        self.descend_closed = self.step
+        if mask != ALL_LIMBS:
+            self._slot(BusSlot.PHASE_ACT, self.step, mask)
 
     # -- realtime ------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
         # Tick k opens step k (the sim steps with the newest commands of step k-1); the last
         # tick only lets the sim apply the commands of the final step. A slot closes as soon as
-        # every sender has acked, or at its deadline; receivers wait for the announced packets
-        # until that deadline, and a packet later than it is a deadline miss.
+        # every sender has reported, or at its deadline; receivers wait for the announced packets
+        # until that deadline, and a packet sent later than it is a deadline miss.
         t0 = time.perf_counter()
         for step in range(self.steps + 1):
             if self.finished or self.episode is None:
@@ -238,16 +259,20 @@ class BusNode(Node):
             if self.architecture != "modular" or step >= self.steps:
                 continue
             up_deadline = base + self.descend_at * self.period
-            with self.lock:
-                self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline)
-                mask = 0
-                for a in self.ascended.pop(step, {}).values():
-                    mask |= a.sent_mask
-                self._slot(BusSlot.PHASE_DESCEND, step, mask, deadline=up_deadline)
             down_deadline = base + self.act_at * self.period
             with self.lock:
+                to_wall = self.get_clock().now().nanoseconds - time.perf_counter() * 1e9
+                self.deadlines[(self.episode, step, BusSlot.PHASE_DESCEND)] = int(to_wall + up_deadline * 1e9)
+                self.deadlines[(self.episode, step, BusSlot.PHASE_ACT)] = int(to_wall + down_deadline * 1e9)
+                self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline)
+                reports = self.ascended.pop(step, {})
+                self.ascend_closed = step
+                mask = sum(int(sent) << limb for limb, sent in reports.items())
+                self._slot(BusSlot.PHASE_DESCEND, step, mask)
+            with self.lock:
                 self._wait(lambda: step in self.descended, down_deadline)
-                self._slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0), deadline=down_deadline)
+                self.descend_closed = step
+                self._slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0))
 
     def _wait(self, done, deadline: float) -> None:
         while not done() and time.perf_counter() < deadline:
@@ -269,12 +294,22 @@ class BusNode(Node):
         with self.lock:
             closes = BusSlot.PHASE_DESCEND if direction == Direction.ASCENDING else BusSlot.PHASE_ACT
             deadline = self.deadlines.get((int(msg.episode), int(msg.step), closes))
-            late = deadline is not None and time.perf_counter() > deadline
+            # Late means sent after the slot closed, by the sender's stamp: when this process
+            # gets to read a packet is its own scheduling, not the packet's timing.
+            sent_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            late = deadline is not None and sent_ns > deadline
             current = self.step if int(msg.episode) == self.episode and self.step >= 0 else None
             rejection = self.meter.packet(msg, direction, limb, len(raw), late=late, current_step=current)
             if rejection is not None:
                 self.get_logger().warning(f"bus refused a packet on {limb_topic(limb, _TOPIC_LEAF[direction])}: "
                                           f"{rejection}", throttle_duration_sec=1.0)
+            elif int(msg.episode) == self.episode:
+                step = int(msg.step)
+                if direction == Direction.ASCENDING:
+                    self._ascended(step, limb, True)
+                elif self.meter.stats(self.episode, step).sent_mask[1] == ALL_LIMBS:
+                    self._descended(step, ALL_LIMBS)
+                self.changed.notify_all()
             self._try_close()
 
     def _try_close(self) -> None:

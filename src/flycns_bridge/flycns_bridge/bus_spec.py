@@ -2,6 +2,7 @@
 from enum import IntEnum
 
 NUM_LIMBS = 4
+ALL_LIMBS = (1 << NUM_LIMBS) - 1  # a sent mask in which every limb's packet was sent
 LIMB_NAMES = ("FR", "FL", "RR", "RL")  # limb index 0..3, the Go1 joint order
 JOINTS_PER_LIMB = 3
 

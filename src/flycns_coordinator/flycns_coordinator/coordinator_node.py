@@ -1,8 +1,9 @@
 """Coordinator node: the global controller of the FlyCNS bus.
 
-Keeps the four ascending caches from /limb_i/ascending; when the bus closes the ascending slot
-(/bus/slot_descend) it takes the packets the slot says were sent, computes h^G from /body/state,
-and sends each limb's descending message on /limb_i/descending if that limb's gate sends.
+Keeps the four ascending caches from /limb_i/ascending. Once it holds all four packets of the
+step, or else when the bus closes the ascending slot (/bus/slot_descend) and says which were
+sent, it computes h^G from /body/state and sends each limb's descending message on
+/limb_i/descending if that limb's gate sends; it acks the phase only if some limb got nothing.
 The step logic is flycns_bridge.agents.CoordinatorAgent; this file is wiring.
 """
 from __future__ import annotations
@@ -12,7 +13,7 @@ from rclpy.node import Node
 
 from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
-from flycns_bridge.bus_spec import NUM_LIMBS, Direction
+from flycns_bridge.bus_spec import ALL_LIMBS, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
     DESCEND_SLOT_TOPIC,
     SLOT_TOPIC,
@@ -55,6 +56,7 @@ class CoordinatorNode(Node):
         self.body: BodyState | None = None
         self.pending: dict[int, codec.Packet] = {}
         self.slot: BusSlot | None = None
+        self.coordinated: int | None = None  # the last step coordinated
         self.finished = False
         self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
 
@@ -65,7 +67,7 @@ class CoordinatorNode(Node):
             for guard, budget in zip(self.seq_guards, self.budgets):
                 guard.reset()
                 budget.reset()
-            self.body, self.pending, self.slot = None, {}, None
+            self.body, self.pending, self.slot, self.coordinated = None, {}, None, None
             when_matched(self, self.pub_down + [self.bus.pub],
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
@@ -93,21 +95,27 @@ class CoordinatorNode(Node):
 
     def _try_coordinate(self) -> None:
         slot, body = self.slot, self.body
-        if slot is None or body is None or body.step != slot.step:
+        if body is None or body.step == self.coordinated:
             return
-        step = int(slot.step)
-        expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
-        missing = [i for i in expected if i not in self.pending or self.pending[i].step != step]
-        if awaiting_announced(self, slot, bool(missing), self._try_coordinate):
-            return  # the slot says they were sent: they are on their way
-        if seconds_to_deadline(self, slot.deadline) is None:
-            # Lockstep: exactly the packets the bus saw sent in this slot.
-            fresh = {i: self.pending[i].payload for i in expected}
+        step = int(body.step)
+        in_hand = [i for i, p in self.pending.items() if p.step == step]
+        if len(in_hand) == NUM_LIMBS:
+            fresh = {i: self.pending[i].payload for i in in_hand}  # every packet is here: no slot needed
+        elif slot is None or slot.step != step:
+            return
         else:
-            # Realtime: whatever arrived by the deadline; a late packet is used now.
-            fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
+            expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
+            missing = [i for i in expected if i not in in_hand]
+            if awaiting_announced(self, slot, bool(missing), self._try_coordinate):
+                return  # the slot says they were sent: they are on their way
+            if seconds_to_deadline(self, slot.deadline) is None:
+                # Lockstep: exactly the packets the bus saw sent in this slot.
+                fresh = {i: self.pending[i].payload for i in expected}
+            else:
+                # Realtime: whatever arrived by the deadline; a late packet is used now.
+                fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
         self.pending = {i: p for i, p in self.pending.items() if p.step > step}
-        self.slot = None
+        self.slot, self.coordinated = None, step
         self.agent.receive_ascending(fresh)
         msgs, send, _ = self.agent.coordinate(state_msgs.global_obs(body), step)
         sent = refused = 0
@@ -120,7 +128,8 @@ class CoordinatorNode(Node):
                                       direction=Direction.DESCENDING)
                 self.pub_down[i].publish(packet)
                 sent |= 1 << i
-        self.bus.ack(self.episode, step, BusSlot.PHASE_DESCEND, sent, refused)
+        if sent != ALL_LIMBS:  # four packets tell the bus the phase is done; fewer need an ack
+            self.bus.ack(self.episode, step, BusSlot.PHASE_DESCEND, sent, refused)
 
 
 def main(args: list[str] | None = None) -> int:

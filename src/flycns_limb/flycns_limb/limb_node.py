@@ -1,9 +1,10 @@
 """Limb node: one Go1 leg's controller on the FlyCNS bus.
 
 Each control step: its state arrives (/limb_i/state) -> ascend (encoder, message, gate; the
-packet goes on /limb_i/ascending only if the gate sends) -> ack the ascend phase -> when the
-bus closes the descending slot (/bus/slot_act) take the descending packet if one was sent ->
-act -> /limb_i/command. The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
+packet goes on /limb_i/ascending only if the gate sends, and an ack to the bus if it does not)
+-> act as soon as this step's descending packet is in hand, or else when the bus closes the
+descending slot (/bus/slot_act) and says whether one was sent -> /limb_i/command.
+The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
 """
 from __future__ import annotations
 
@@ -57,6 +58,7 @@ class LimbNode(Node):
         self.guard = codec.SequenceGuard()
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
+        self.acted: int | None = None  # the step this limb has acted for
         self.pending_down: codec.Packet | None = None
         self.act_slot: BusSlot | None = None
         self.finished = False
@@ -65,7 +67,7 @@ class LimbNode(Node):
     # -- bus slots ---------------------------------------------------------------------------
     def on_slot(self, slot: BusSlot) -> None:
         if slot.phase == BusSlot.PHASE_EPISODE_START:
-            self.episode, self.step = int(slot.episode), None
+            self.episode, self.step, self.acted = int(slot.episode), None, None
             self.agent.reset(self.episode)
             self.budget.reset()
             self.guard.reset()
@@ -90,9 +92,10 @@ class LimbNode(Node):
         if send:
             packet = codec.encode(self.pub_up.new, payload, episode=self.episode, step=step, limb=self.limb,
                                   direction=Direction.ASCENDING)
-            self.pub_up.publish(packet)
+            self.pub_up.publish(packet)  # the bus takes it as this limb's report for the step
+        else:
+            self.bus.ack(self.episode, step, BusSlot.PHASE_ASCEND, 0, refused)
         self.step = step
-        self.bus.ack(self.episode, step, BusSlot.PHASE_ASCEND, (1 << self.limb) if send else 0, refused)
         self._try_act()
 
     def on_descending(self, msg: BusPacket) -> None:
@@ -106,20 +109,22 @@ class LimbNode(Node):
         self._try_act()
 
     def _try_act(self) -> None:
-        slot = self.act_slot
-        if slot is None or self.step is None or slot.step != self.step:
+        if self.step is None or self.acted == self.step:
             return
-        expected = bool(slot.sent_mask >> self.limb & 1)
-        pending = self.pending_down
-        fresh = pending is not None and pending.step == self.step
-        if awaiting_announced(self, slot, expected and not fresh, self._try_act):
-            return  # the slot says it was sent: it is on its way
-        if seconds_to_deadline(self, slot.deadline) is None:
-            packet = pending if expected else None  # lockstep: exactly what the slot says was sent
+        pending, slot = self.pending_down, self.act_slot
+        if pending is not None and pending.step == self.step:
+            packet = pending  # this step's packet is in hand: no slot can change what to do
+        elif slot is None or slot.step != self.step:
+            return
         else:
-            packet = pending  # realtime: the newest packet that arrived, late ones included
+            expected = bool(slot.sent_mask >> self.limb & 1)
+            if awaiting_announced(self, slot, expected, self._try_act):
+                return  # the slot says it was sent: it is on its way
+            # Lockstep: the slot says none was sent. Realtime: the newest packet that arrived,
+            # a late one included, once the deadline has passed.
+            packet = pending if seconds_to_deadline(self, slot.deadline) is not None else None
         self.agent.receive_descending(None if packet is None else packet.payload)
-        self.pending_down, self.act_slot = None, None
+        self.pending_down, self.act_slot, self.acted = None, None, self.step
         action = self.agent.act()
         self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=self.step, limb=self.limb,
                                               action=action.astype(np.float32)))

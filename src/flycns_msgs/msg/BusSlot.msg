@@ -8,6 +8,8 @@ uint8 PHASE_SENSE=1          # sim publishes the state of `step` (lockstep: step
 uint8 PHASE_ASCEND=2         # never published: the phase limbs ack after their ascending send
 uint8 PHASE_DESCEND=3        # ascending slot closed: the coordinator coordinates and descends
 uint8 PHASE_ACT=4            # descending slot closed: the limbs act
+                             # Lockstep publishes DESCEND and ACT only when some packet of the
+                             # slot was not sent: a receiver with all its packets goes on at once.
 uint8 PHASE_STOP=5           # the run is over: nodes flush their records and exit
 
 std_msgs/Header header

@@ -1,5 +1,8 @@
 # A node's report that it finished its part of a slot (/bus/ack). A zero-payload
 # acknowledgement: it stands in for the passage of time and counts no logical bits.
+# A packet on the bus is its sender's report too, so limbs and coordinator ack a phase only
+# when the packets cannot say it: a limb that sent nothing, a coordinator that did not send to
+# every limb (refusals by the hard cap included).
 
 uint8 ROLE_SIM=0
 uint8 ROLE_LIMB=1
@@ -15,5 +18,5 @@ uint32 step
 uint8 phase            # the BusSlot phase that was completed
 uint8 sent_mask        # packets this node sent in that phase (bit i = limb i)
 uint8 refused_mask     # sends refused by the hard budget cap in that phase
-uint32 rejected        # bad packets this node refused since its last ack
+uint32 rejected        # bad packets this node refused since its last ack (carried by its next ack)
 bool episode_over      # sim only: the episode ended at this step (fall or time limit)
