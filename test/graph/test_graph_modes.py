@@ -65,7 +65,10 @@ def test_a_killed_recorder_leaves_a_readable_bag(tmp_path):
 
     def kill_recorder(procs):
         def later():
-            time.sleep(6.0)
+            # Kill it once a few 64 KiB chunks are on disk, however long the graph took to start.
+            deadline = time.monotonic() + 90
+            while time.monotonic() < deadline and sum(f.stat().st_size for f in bag.glob("*.mcap")) < 4 * 64 * 1024:
+                time.sleep(0.1)
             next(p for p in procs if p.name == "recorder").popen.kill()
         threading.Thread(target=later, daemon=True).start()
 

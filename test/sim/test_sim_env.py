@@ -21,6 +21,19 @@ def _rollout(env: Go1JoystickEnv, actions: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+def test_an_env_without_rewards_steps_the_same_robot_and_pays_nothing():
+    actions = _actions(30, 2)
+    with_rewards = _rollout(Go1JoystickEnv(2, seed=3), actions)
+    without = _rollout(Go1JoystickEnv(2, replace(Go1EnvConfig(), rewards=False), seed=3), actions)
+    rewards = [with_rewards[i] for i in range(4, len(with_rewards), 5)]
+    assert any(np.any(r != 0) for r in rewards)
+    for i, (x, y) in enumerate(zip(with_rewards, without)):
+        if i >= 2 and (i - 2) % 5 == 2:  # the reward of a step
+            assert np.all(y == 0)
+        else:
+            np.testing.assert_array_equal(x, y)
+
+
 def test_model_uses_playground_joint_order_gains_and_home_pose():
     env = Go1JoystickEnv(1)
     m = env.model

@@ -1,6 +1,6 @@
 """Bus node: the schedule of the FlyCNS bus, its meter and its statistics.
 
-It owns the step schedule (/bus/slot, /bus/slot_descend, /bus/slot_act), hears the nodes'
+It owns the step schedule (/bus/slot, /bus/slot_sense, /bus/slot_descend, /bus/slot_act), hears the nodes'
 acknowledgements (/bus/ack), watches the eight packet topics as raw CDR (logical bits by the
 codec's rules, real wire bytes), and publishes /bus/stats once per closed step.
 
@@ -11,7 +11,7 @@ cannot say (it sent nothing, or not to every limb, or was refused by the cap).
             allows. The slot is published only if some packet of it was not sent: a receiver
             holding all its packets has nothing to wait for, so it goes on without one.
   realtime  50 Hz on the wall clock; slots close at fixed offsets into the period, and a packet
-            seen after its slot closed counts as a deadline miss (the receiver uses it next step).
+            sent after its slot closed counts as a deadline miss (the receiver uses it next step).
 """
 from __future__ import annotations
 
@@ -158,7 +158,8 @@ class BusNode(Node):
     def _all_listening(self) -> bool:
         """Every node hears the slots meant for it (a slot published before that is lost)."""
         modular = self.architecture == "modular"
-        wanted = {SLOT_TOPIC: len(self.expected), slot_topic(BusSlot.PHASE_DESCEND): 1 if modular else 0,
+        wanted = {SLOT_TOPIC: len(self.expected), slot_topic(BusSlot.PHASE_SENSE): 1,
+                  slot_topic(BusSlot.PHASE_DESCEND): 1 if modular else 0,
                   slot_topic(BusSlot.PHASE_ACT): NUM_LIMBS if modular else 0}
         return all(self.pub_slot[t].get_subscription_count() >= n for t, n in wanted.items())
 
@@ -205,19 +206,22 @@ class BusNode(Node):
                 self._ascended(int(ack.step), int(ack.limb), bool(ack.sent_mask >> ack.limb & 1))
             elif ack.phase == BusSlot.PHASE_DESCEND:
                 self._descended(int(ack.step), int(ack.sent_mask))
-            self.changed.notify_all()
             self._try_close()
 
     def _ascended(self, step: int, limb: int, sent: bool) -> None:
         # Reports of different writers are unordered: a limb's packet of step s may come before
         # the sim's report that step s began, so keep it until then.
         if step > self.ascend_closed:
-            self.ascended.setdefault(step, {})[limb] = sent
+            reports = self.ascended.setdefault(step, {})
+            reports[limb] = sent
+            if len(reports) == NUM_LIMBS:
+                self.changed.notify_all()  # wake the realtime schedule only when its slot can close
             self._maybe_descend()
 
     def _descended(self, step: int, mask: int) -> None:
         if step > self.descend_closed:
             self.descended[step] = mask
+            self.changed.notify_all()
             self._maybe_act()
 
     def _maybe_descend(self) -> None:
@@ -247,6 +251,8 @@ class BusNode(Node):
         # tick only lets the sim apply the commands of the final step. A slot closes as soon as
         # every sender has reported, or at its deadline; receivers wait for the announced packets
         # until that deadline, and a packet sent later than it is a deadline miss.
+        # A slot in which every packet was sent tells its receivers nothing they do not hold, so
+        # it goes out at its deadline, after they have moved on, for one that lost a packet.
         t0 = time.perf_counter()
         for step in range(self.steps + 1):
             if self.finished or self.episode is None:
@@ -260,23 +266,37 @@ class BusNode(Node):
                 continue
             up_deadline = base + self.descend_at * self.period
             down_deadline = base + self.act_at * self.period
+            due: list[tuple[float, int, int]] = []  # (perf_counter s, phase, mask) of deferred slots
             with self.lock:
                 to_wall = self.get_clock().now().nanoseconds - time.perf_counter() * 1e9
                 self.deadlines[(self.episode, step, BusSlot.PHASE_DESCEND)] = int(to_wall + up_deadline * 1e9)
                 self.deadlines[(self.episode, step, BusSlot.PHASE_ACT)] = int(to_wall + down_deadline * 1e9)
-                self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline)
+                self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline, due, step)
                 reports = self.ascended.pop(step, {})
                 self.ascend_closed = step
                 mask = sum(int(sent) << limb for limb, sent in reports.items())
-                self._slot(BusSlot.PHASE_DESCEND, step, mask)
-            with self.lock:
-                self._wait(lambda: step in self.descended, down_deadline)
+                self._close_slot(BusSlot.PHASE_DESCEND, step, mask, up_deadline, due)
+                self._wait(lambda: step in self.descended, down_deadline, due, step)
                 self.descend_closed = step
-                self._slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0))
+                self._close_slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0), down_deadline, due)
+                self._wait(lambda: not due, max([t for t, _, _ in due], default=0.0), due, step)
 
-    def _wait(self, done, deadline: float) -> None:
-        while not done() and time.perf_counter() < deadline:
-            self.changed.wait(timeout=deadline - time.perf_counter())
+    def _close_slot(self, phase: int, step: int, mask: int, deadline: float, due: list) -> None:
+        if mask == ALL_LIMBS and time.perf_counter() < deadline:
+            due.append((deadline, phase, mask))
+        else:
+            self._slot(phase, step, mask)
+
+    def _wait(self, done, deadline: float, due: list, step: int) -> None:
+        """Wait (holding the lock) until `done()` or `deadline`, publishing deferred slots as they fall due."""
+        while True:
+            now = time.perf_counter()
+            for item in [d for d in due if d[0] <= now]:
+                due.remove(item)
+                self._slot(item[1], step, item[2])
+            if done() or now >= deadline:
+                return
+            self.changed.wait(timeout=min([deadline] + [t for t, _, _ in due]) - now)
 
     @staticmethod
     def _sleep_until(deadline: float) -> None:
@@ -309,7 +329,6 @@ class BusNode(Node):
                     self._ascended(step, limb, True)
                 elif self.meter.stats(self.episode, step).sent_mask[1] == ALL_LIMBS:
                     self._descended(step, ALL_LIMBS)
-                self.changed.notify_all()
             self._try_close()
 
     def _try_close(self) -> None:
@@ -335,6 +354,10 @@ class BusNode(Node):
                 return
 
     def _publish_stats(self, s: StepStats) -> None:
+        self.history.append(s)
+        self.close_times.append(time.monotonic())
+        if not self.pub_stats.get_subscription_count():
+            return  # nobody listens: skip building the message (the history file has every step)
         t = self.meter.totals
         msg = self.pub_stats.new(
             episode=s.episode, step=s.step,
@@ -352,8 +375,6 @@ class BusNode(Node):
             budget_bits_per_step=self.budget * FULL_BITS_PER_STEP,
         )
         self.pub_stats.publish(msg)
-        self.history.append(s)
-        self.close_times.append(time.monotonic())
 
     def _stop(self) -> None:
         if self.finished:

@@ -14,11 +14,13 @@ from . import qos as qos_names
 from . import wire
 
 # Slots reach only the nodes that act on them: every delivery costs a wake-up of a process.
-SLOT_TOPIC = "/bus/slot"  # EPISODE_START, SENSE, STOP: every node
+SLOT_TOPIC = "/bus/slot"  # EPISODE_START, STOP: every node
+SENSE_SLOT_TOPIC = "/bus/slot_sense"  # SENSE (a step opens): the sim
 DESCEND_SLOT_TOPIC = "/bus/slot_descend"  # DESCEND (ascending slot closed): the coordinator
 ACT_SLOT_TOPIC = "/bus/slot_act"  # ACT (descending slot closed): the limbs
-SLOT_TOPICS = (SLOT_TOPIC, DESCEND_SLOT_TOPIC, ACT_SLOT_TOPIC)
-_PHASE_TOPIC = {3: DESCEND_SLOT_TOPIC, 4: ACT_SLOT_TOPIC}  # BusSlot.PHASE_DESCEND, PHASE_ACT
+SLOT_TOPICS = (SLOT_TOPIC, SENSE_SLOT_TOPIC, DESCEND_SLOT_TOPIC, ACT_SLOT_TOPIC)
+# BusSlot.PHASE_SENSE, PHASE_DESCEND, PHASE_ACT
+_PHASE_TOPIC = {1: SENSE_SLOT_TOPIC, 3: DESCEND_SLOT_TOPIC, 4: ACT_SLOT_TOPIC}
 ACK_TOPIC = "/bus/ack"
 STATS_TOPIC = "/bus/stats"
 

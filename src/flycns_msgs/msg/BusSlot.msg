@@ -1,10 +1,11 @@
-# Slot control of the time-triggered bus (/bus/slot), published by the bus node.
+# Slot control of the time-triggered bus (/bus/slot and the per-phase /bus/slot_sense,
+# /bus/slot_descend, /bus/slot_act), published by the bus node.
 # A receiver cannot tell "not sent" from "not yet arrived"; the bus closes each slot and
 # says which senders used it, as a TTCAN or FlexRay schedule does. Costs no logical bits.
 
 uint8 PHASE_EPISODE_START=0  # everyone resets to `episode` and acks once ready
 uint8 PHASE_SENSE=1          # sim publishes the state of `step` (lockstep: step 0 only, then it
-                             # steps as soon as the four joint commands are in)
+                             # steps as soon as the four joint commands are in); /bus/slot_sense
 uint8 PHASE_ASCEND=2         # never published: the phase limbs ack after their ascending send
 uint8 PHASE_DESCEND=3        # ascending slot closed: the coordinator coordinates and descends
 uint8 PHASE_ACT=4            # descending slot closed: the limbs act

@@ -79,6 +79,9 @@ class Go1EnvConfig:
     noise_level: float = 1.0  # 1.0 = Playground's default, 0.0 = noise off
     noise_scales: NoiseScales = field(default_factory=NoiseScales)
 
+    # False skips the reward terms (reward 0, no reward_terms): evaluation scores tracking, and
+    # the terms are a third of a single environment's step.
+    rewards: bool = True
     reward_scales: RewardScales = field(default_factory=RewardScales)
     tracking_sigma: float = 0.25
     max_foot_height: float = 0.1  # m

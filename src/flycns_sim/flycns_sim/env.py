@@ -274,12 +274,14 @@ class Go1JoystickEnv:
         fell = sens[:, self._s_up][:, 2] < 0
         terminated = fell | unstable
 
-        with np.errstate(invalid="ignore", over="ignore"):
-            terms = self._reward_terms(action, joint_pos, joint_vel, contact, first_contact, feet_z, terminated)
-        for value in terms.values():
-            value[unstable] = 0.0  # garbage from a blown-up state must not reach logs or returns
-        total = sum(terms.values())
-        reward = np.clip(np.nan_to_num(total * cfg.ctrl_dt, nan=0.0), 0.0, cfg.reward_clip)
+        terms, reward = {}, np.zeros(n)
+        if cfg.rewards:
+            with np.errstate(invalid="ignore", over="ignore"):
+                terms = self._reward_terms(action, joint_pos, joint_vel, contact, first_contact, feet_z, terminated)
+            for value in terms.values():
+                value[unstable] = 0.0  # garbage from a blown-up state must not reach logs or returns
+            total = sum(terms.values())
+            reward = np.clip(np.nan_to_num(total * cfg.ctrl_dt, nan=0.0), 0.0, cfg.reward_clip)
 
         step_command = self.command.copy()
         self.step_in_episode += 1

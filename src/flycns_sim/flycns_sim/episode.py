@@ -26,11 +26,11 @@ def episode_env(
     num_envs: int = 1,
     num_threads: int = 1,
 ) -> Go1JoystickEnv:
-    """An environment set up for evaluation: no auto-reset; the generator runs only for official
-    commands (scripted and external command sources set the command themselves)."""
+    """An environment set up for evaluation: no auto-reset, no rewards; the generator runs only for
+    official commands (scripted and external command sources set the command themselves)."""
     config = config or Go1EnvConfig()
     config = replace(config, noise_level=config.noise_level if noise else 0.0,
-                     resample_commands=(mode == "official"))
+                     resample_commands=(mode == "official"), rewards=False)
     return Go1JoystickEnv(num_envs, config, seed=seed, auto_reset=False, num_threads=num_threads)
 
 

@@ -3,7 +3,7 @@
 Publishes per control step /limb_i/state (local wiring to each limb), /body/state (to the
 coordinator), /joint_states, /odom (ground truth) and /clock; applies /limb_i/command.
 Commands come from the official generator, the scripted schedule, or /cmd_vel (clamped to the
-trained range, with a warning). Timing follows the bus (/bus/slot):
+trained range, with a warning). Timing follows the bus (/bus/slot, /bus/slot_sense):
   lockstep  state(0) on SENSE(0), then each step as soon as the four commands of the step are in;
   realtime  each SENSE(k) tick steps with the newest commands (a missing one counts as a miss).
 Each finished episode's metrics (flycns_sim.evaluation.EpisodeRecorder, as in the in-process
@@ -26,6 +26,7 @@ from flycns_bridge import state_msgs
 from flycns_bridge.files import atomic_write
 from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import (
+    SENSE_SLOT_TOPIC,
     SLOT_TOPIC,
     BusReporter,
     FlatPublisher,
@@ -71,7 +72,8 @@ class SimNode(Node):
         for i in range(NUM_LIMBS):
             subscribe_flat(self, LimbCommand, limb_topic(i, "command"), lambda m, i=i: self.on_command(i, m),
                            qos(limb_topic(i, "command")), reject)
-        subscribe_flat(self, BusSlot, SLOT_TOPIC, self.on_slot, control_qos(), reject)
+        for topic in (SLOT_TOPIC, SENSE_SLOT_TOPIC):
+            subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd_vel, 10)
         m = self.env.model
         self.joint_names = [m.joint(j).name for j in range(1, m.njnt)]
