@@ -38,12 +38,16 @@ def audit(bag: str | pathlib.Path) -> dict:
     from .node_common import ACK_TOPIC, SLOT_TOPICS
 
     contents = read_messages(bag)
+    # As the bus meters, a packet two steps behind the current step is stale: realtime (its slots
+    # carry deadlines) counts steps by the sim's reports, lockstep by the bus's closed steps.
+    realtime = any(m.topic in SLOT_TOPICS and deserialize_message(m.data, BusSlot).deadline.sec > 0
+                   for m in contents.messages)
     meter = BusMeter()
     reported: dict[tuple[int, int], object] = {}
     per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
     undecodable = 0
     episodes: set[int] = set()
-    current: dict[int, int] = {}  # episode -> latest step begun (slots, the sim's acks), as the bus knew it
+    current: dict[int, int] = {}  # episode -> the current step as the bus knew it
     for m in contents.messages:
         where = _packet_topic(m.topic)
         if where is not None:
@@ -57,17 +61,15 @@ def audit(bag: str | pathlib.Path) -> dict:
                 meter.new_episode()
             if meter.packet(msg, where[0], where[1], len(m.data), current_step=current.get(int(msg.episode))) is None:
                 per_limb[int(where[0]), where[1]] += 1
-        elif m.topic in SLOT_TOPICS:
-            slot = deserialize_message(m.data, BusSlot)
-            if slot.phase != BusSlot.PHASE_STOP:
-                current[int(slot.episode)] = max(current.get(int(slot.episode), 0), int(slot.step))
-        elif m.topic == ACK_TOPIC:
+        elif m.topic == ACK_TOPIC and realtime:
             ack = deserialize_message(m.data, SlotAck)
             if ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
                 current[int(ack.episode)] = max(current.get(int(ack.episode), 0), int(ack.step))
         elif m.topic == "/bus/stats":
             stats = deserialize_message(m.data, BusStats)
             reported[(int(stats.episode), int(stats.step))] = stats
+            if not realtime:
+                current[int(stats.episode)] = int(stats.step) + 1
 
     steps = sorted(set(reported) | set(meter.open))
     counted = np.array([meter.stats(*k).bits for k in steps], dtype=np.int64).reshape(-1, 2)

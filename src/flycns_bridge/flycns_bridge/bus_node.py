@@ -2,7 +2,8 @@
 
 It owns the step schedule (/bus/slot, /bus/slot_sense, /bus/slot_descend, /bus/slot_act), hears the nodes'
 acknowledgements (/bus/ack), watches the eight packet topics as raw CDR (logical bits by the
-codec's rules, real wire bytes), and publishes /bus/stats once per closed step.
+codec's rules, real wire bytes), and publishes /bus/stats once per closed step while anyone
+listens (every step also goes to the `stats_path` file).
 
 A sender's packet is its report that it finished its phase: a node acks only what the packets
 cannot say (it sent nothing, or not to every limb, or was refused by the cap).
@@ -11,7 +12,8 @@ cannot say (it sent nothing, or not to every limb, or was refused by the cap).
             allows. The slot is published only if some packet of it was not sent: a receiver
             holding all its packets has nothing to wait for, so it goes on without one.
   realtime  50 Hz on the wall clock; slots close at fixed offsets into the period, and a packet
-            sent after its slot closed counts as a deadline miss (the receiver uses it next step).
+            sent after its slot's deadline, by its header stamp, counts as a deadline miss (the
+            receiver uses it next step); a slot's mask then says what the bus held at the close.
 """
 from __future__ import annotations
 
@@ -102,6 +104,7 @@ class BusNode(Node):
         # Steps waiting to be closed: (episode, step, episode_over, not before this monotonic time).
         self.to_close: list[tuple[int, int, bool, float]] = []
         self.acked_masks: dict[int, list[int]] = {}
+        self.last_closed = -1  # the last step of this episode whose statistics are out
         self.deadlines: dict[tuple[int, int, int], int] = {}  # (episode, step, phase) -> wall clock ns
         self.changed = threading.Condition(self.lock)
         self.last_progress = time.monotonic()
@@ -126,6 +129,7 @@ class BusNode(Node):
         self.episode = self.episodes[self.episode_index]
         self.step, self.started, self.ascended, self.descended = -1, set(), {}, {}
         self.ascend_closed = self.descend_closed = -1
+        self.acked_masks, self.deadlines, self.last_closed = {}, {}, -1
         self.meter.new_episode()
         self._slot(BusSlot.PHASE_EPISODE_START, 0)
 
@@ -158,18 +162,22 @@ class BusNode(Node):
     def _all_listening(self) -> bool:
         """Every node hears the slots meant for it (a slot published before that is lost)."""
         modular = self.architecture == "modular"
-        wanted = {SLOT_TOPIC: len(self.expected), slot_topic(BusSlot.PHASE_SENSE): 1,
-                  slot_topic(BusSlot.PHASE_DESCEND): 1 if modular else 0,
-                  slot_topic(BusSlot.PHASE_ACT): NUM_LIMBS if modular else 0}
+        recorder = int("recorder" in self.expected)  # it reads every slot topic
+        wanted = {SLOT_TOPIC: len(self.expected), slot_topic(BusSlot.PHASE_SENSE): 1 + recorder,
+                  slot_topic(BusSlot.PHASE_DESCEND): (1 if modular else 0) + recorder,
+                  slot_topic(BusSlot.PHASE_ACT): (NUM_LIMBS if modular else 0) + recorder}
         return all(self.pub_slot[t].get_subscription_count() >= n for t, n in wanted.items())
 
     def _missing(self) -> list[str]:
         if not self.started >= self.expected:
             return sorted(self.expected - self.started)
-        acks = self.ascended.get(self.step, {})
-        if self.architecture == "modular" and len(acks) < NUM_LIMBS:
-            return [f"limb{i} ascend" for i in range(NUM_LIMBS) if i not in acks]
-        return ["sim step / coordinator descend"]
+        if self.architecture == "modular" and self.ascend_closed < self.step:
+            step = self.ascend_closed + 1
+            reports = self.ascended.get(step, {})
+            return [f"limb{i} ascend of step {step}" for i in range(NUM_LIMBS) if i not in reports]
+        if self.architecture == "modular" and self.descend_closed < self.ascend_closed:
+            return [f"coordinator descend of step {self.descend_closed + 1}"]
+        return ["the sim's next step (it waits for the four commands)"]
 
     def on_ack(self, ack: SlotAck) -> None:
         if ack.episode != self.episode:
@@ -225,25 +233,32 @@ class BusNode(Node):
             self._maybe_act()
 
     def _maybe_descend(self) -> None:
-        reports = self.ascended.get(self.step, {})
-        if self.realtime or self.architecture != "modular" or len(reports) < NUM_LIMBS:
+        """Lockstep: close every begun ascending slot whose four reports are in, oldest first.
+
+        Nobody waits for the bus in a step where every packet was sent, so the sim may already
+        be a step ahead when this process reads the last reports of the one before."""
+        if self.realtime or self.architecture != "modular":
             return
-        mask = sum(int(sent) << limb for limb, sent in reports.items())
-        self.acked_masks[self.step] = [mask, 0]
-        del self.ascended[self.step]
-        self.ascend_closed = self.step
-        if mask != ALL_LIMBS:
-            self._slot(BusSlot.PHASE_DESCEND, self.step, mask)
-        self._maybe_act()
+        while self.ascend_closed < self.step and len(self.ascended.get(self.ascend_closed + 1, {})) == NUM_LIMBS:
+            step = self.ascend_closed + 1
+            mask = sum(int(sent) << limb for limb, sent in self.ascended.pop(step).items())
+            self.acked_masks[step] = [mask, 0]
+            self.ascend_closed = step
+            if mask != ALL_LIMBS:
+                self._slot(BusSlot.PHASE_DESCEND, step, mask)  # the coordinator waits for it
+            self._maybe_act()
 
     def _maybe_act(self) -> None:
-        if self.realtime or self.ascend_closed != self.step or self.step not in self.descended:
+        """Lockstep: close every descending slot whose report is in, oldest first."""
+        if self.realtime:
             return
-        mask = self.descended.pop(self.step)
-        self.acked_masks[self.step][1] = mask
-        self.descend_closed = self.step
-        if mask != ALL_LIMBS:
-            self._slot(BusSlot.PHASE_ACT, self.step, mask)
+        while self.descend_closed < self.ascend_closed and self.descend_closed + 1 in self.descended:
+            step = self.descend_closed + 1
+            mask = self.descended.pop(step)
+            self.acked_masks[step][1] = mask
+            self.descend_closed = step
+            if mask != ALL_LIMBS:
+                self._slot(BusSlot.PHASE_ACT, step, mask)  # limbs without a packet wait for it
 
     # -- realtime ------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
@@ -268,6 +283,8 @@ class BusNode(Node):
             down_deadline = base + self.act_at * self.period
             due: list[tuple[float, int, int]] = []  # (perf_counter s, phase, mask) of deferred slots
             with self.lock:
+                for phase in (BusSlot.PHASE_DESCEND, BusSlot.PHASE_ACT):  # a packet this late is stale
+                    self.deadlines.pop((self.episode, step - 3, phase), None)
                 to_wall = self.get_clock().now().nanoseconds - time.perf_counter() * 1e9
                 self.deadlines[(self.episode, step, BusSlot.PHASE_DESCEND)] = int(to_wall + up_deadline * 1e9)
                 self.deadlines[(self.episode, step, BusSlot.PHASE_ACT)] = int(to_wall + down_deadline * 1e9)
@@ -278,7 +295,9 @@ class BusNode(Node):
                 self._close_slot(BusSlot.PHASE_DESCEND, step, mask, up_deadline, due)
                 self._wait(lambda: step in self.descended, down_deadline, due, step)
                 self.descend_closed = step
-                self._close_slot(BusSlot.PHASE_ACT, step, self.descended.pop(step, 0), down_deadline, due)
+                # Without the coordinator's ack (it acks only if it skipped a limb), the packets seen.
+                mask = self.descended.pop(step, self.meter.stats(self.episode, step).sent_mask[1])
+                self._close_slot(BusSlot.PHASE_ACT, step, mask, down_deadline, due)
                 self._wait(lambda: not due, max([t for t, _, _ in due], default=0.0), due, step)
 
     def _close_slot(self, phase: int, step: int, mask: int, deadline: float, due: list) -> None:
@@ -318,7 +337,12 @@ class BusNode(Node):
             # gets to read a packet is its own scheduling, not the packet's timing.
             sent_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             late = deadline is not None and sent_ns > deadline
-            current = self.step if int(msg.episode) == self.episode and self.step >= 0 else None
+            # A packet two steps behind the current step is stale. Realtime: the tick is the clock.
+            # Lockstep: this process may read a step's packets after the sim has moved on, so the
+            # current step is the one after the last step it closed (whose packets are all in).
+            current = self.step if self.realtime else self.last_closed + 1
+            if int(msg.episode) != self.episode or current < 0:
+                current = None
             rejection = self.meter.packet(msg, direction, limb, len(raw), late=late, current_step=current)
             if rejection is not None:
                 self.get_logger().warning(f"bus refused a packet on {limb_topic(limb, _TOPIC_LEAF[direction])}: "
@@ -337,13 +361,17 @@ class BusNode(Node):
             if time.monotonic() < not_before:
                 return
             if step >= 0:
-                if not self.realtime:
-                    seen = self.meter.stats(episode, step).sent_mask
-                    acked = self.acked_masks.get(step, [0, 0])
-                    if seen != acked and time.monotonic() - self.last_progress < 2.0:
-                        return  # packets still in flight to the bus's own reader
+                if not self.realtime and self.architecture == "modular":
+                    # The sim may move on before this process has read the step's reports: close
+                    # the step once its slots are closed and every packet they name is counted.
+                    acked = self.acked_masks.get(step)
+                    complete = (self.descend_closed >= step and acked is not None
+                                and self.meter.stats(episode, step).sent_mask == acked)
+                    if not complete and time.monotonic() - self.last_progress < 2.0:
+                        return
                 self._publish_stats(self.meter.close(episode, step))
                 self.acked_masks.pop(step, None)
+                self.last_closed = step
             self.to_close.pop(0)
             if over:
                 self.episode_index += 1

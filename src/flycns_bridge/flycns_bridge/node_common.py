@@ -119,7 +119,8 @@ def subscribe_flat(node: Node, msg_type: Any, topic: str, callback: Callable[[An
 
 
 class BusReporter:
-    """A node's voice on /bus/ack: its acks, with the bad packets it refused since the last one."""
+    """A node's voice on /bus/ack: its acks, with the bad packets it refused since the last one
+    (for the record: the bus counts bad packets itself, from its own readers)."""
 
     def __init__(self, node: Node, role: int, limb: int = 0) -> None:
         from flycns_msgs.msg import SlotAck

@@ -6,7 +6,7 @@
 uint8 PHASE_EPISODE_START=0  # everyone resets to `episode` and acks once ready
 uint8 PHASE_SENSE=1          # sim publishes the state of `step` (lockstep: step 0 only, then it
                              # steps as soon as the four joint commands are in); /bus/slot_sense
-uint8 PHASE_ASCEND=2         # never published: the phase limbs ack after their ascending send
+uint8 PHASE_ASCEND=2         # never published: the phase a limb acks when it sent no packet
 uint8 PHASE_DESCEND=3        # ascending slot closed: the coordinator coordinates and descends
 uint8 PHASE_ACT=4            # descending slot closed: the limbs act
                              # Lockstep publishes DESCEND and ACT only when some packet of the
@@ -18,5 +18,6 @@ uint32 episode
 uint32 step
 uint8 phase
 uint8 sent_mask        # bit i set: limb i's packet was sent in the slot that just closed
+                       # (realtime: the senders the bus had heard from by the deadline)
 builtin_interfaces/Time deadline  # wait for the packets in sent_mask until then (wall clock);
                                   # zero = lockstep: wait for them however long it takes

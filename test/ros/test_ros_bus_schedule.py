@@ -1,0 +1,77 @@
+"""The lockstep schedule of the bus node, driven by hand: which slots it publishes, in what order,
+and how it closes steps whose reports reach it late (no other process, no spinning)."""
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
+from flycns_msgs.msg import BusPacket, BusSlot, SlotAck  # noqa: E402
+
+from flycns_bridge import codec, wire  # noqa: E402
+from flycns_bridge.bus_node import BusNode  # noqa: E402
+from flycns_bridge.bus_spec import NUM_LIMBS, Direction  # noqa: E402
+
+
+@pytest.fixture
+def bus():
+    rclpy.init()
+    node = BusNode()
+    published: list[tuple[int, int, int]] = []
+    node._slot = lambda phase, step, mask=0: published.append((phase, step, mask))
+    node.episode, node.started = 0, set(node.expected)  # as after the start handshake
+    yield node, published
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def _sense(node: BusNode, step: int) -> None:
+    node.on_ack(SlotAck(role=SlotAck.ROLE_SIM, episode=0, step=step, phase=BusSlot.PHASE_SENSE))
+
+
+def _packet(node: BusNode, direction: Direction, limb: int, step: int) -> None:
+    msg = codec.encode(wire.codec(BusPacket).new, np.zeros(32), episode=0, step=step, limb=limb, direction=direction)
+    node.on_packet(direction, limb, wire.codec(BusPacket).serialize(msg))
+
+
+def _silent_limb(node: BusNode, limb: int, step: int) -> None:
+    node.on_ack(SlotAck(role=SlotAck.ROLE_LIMB, limb=limb, episode=0, step=step, phase=BusSlot.PHASE_ASCEND))
+
+
+def test_a_full_step_needs_no_slot_and_a_gated_one_gets_both(bus):
+    node, published = bus
+    _sense(node, 0)
+    for limb in range(NUM_LIMBS):
+        _packet(node, Direction.ASCENDING, limb, 0)
+    for limb in range(NUM_LIMBS):
+        _packet(node, Direction.DESCENDING, limb, 0)
+    assert published == [] and (node.ascend_closed, node.descend_closed) == (0, 0)
+
+    _sense(node, 1)
+    _packet(node, Direction.ASCENDING, 2, 1)
+    for limb in (0, 1, 3):
+        _silent_limb(node, limb, 1)
+    assert published == [(BusSlot.PHASE_DESCEND, 1, 0b0100)]
+    _packet(node, Direction.DESCENDING, 1, 1)
+    node.on_ack(SlotAck(role=SlotAck.ROLE_COORDINATOR, episode=0, step=1, phase=BusSlot.PHASE_DESCEND,
+                        sent_mask=0b0010))
+    assert published[-1] == (BusSlot.PHASE_ACT, 1, 0b0010)
+    _sense(node, 2)
+    assert [s.step for s in node.history] == [0, 1]
+    assert [s.bits for s in node.history] == [[4 * 1028, 4 * 1028], [1028, 1028]]
+
+
+def test_reports_read_after_the_sim_moved_on_still_close_their_step_in_order(bus):
+    node, published = bus
+    _sense(node, 0)
+    _sense(node, 1)  # nobody waited for this process to read step 0's packets: the sim ran ahead
+    assert node.history == []  # step 0 is not closed before its packets are counted
+    for step in (0, 1):
+        for limb in range(NUM_LIMBS):
+            _packet(node, Direction.ASCENDING, limb, step)
+    assert node.ascend_closed == 1 and node.descend_closed == -1
+    _sense(node, 2)
+    for step in (0, 1):
+        for limb in range(NUM_LIMBS):
+            _packet(node, Direction.DESCENDING, limb, step)
+    assert published == [] and node.descend_closed == 1
+    assert [s.step for s in node.history] == [0, 1]
+    assert all(s.packets == [4, 4] for s in node.history)
