@@ -16,7 +16,7 @@ uint8[4] ascending_sent_mask_limbs    # 1 where limb i sent this step (index = l
 uint8[4] descending_sent_mask_limbs
 uint32 rejected_packets               # packets refused by validation this step
 uint32 refused_over_budget            # packets refused by the hard budget cap this step
-uint32 missed_deadline                # packets that arrived after their slot closed
+uint32 missed_deadline                # packets sent (header stamp) after their slot's deadline (realtime)
 
 # Running totals since the bus started.
 uint64 total_steps
