@@ -357,7 +357,9 @@ def _interrupt_on(signum: int, _frame) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     # SIGTERM (timeout, kill, CI) and SIGHUP (closed terminal) stop the graph as Ctrl-C does:
-    # the nodes run in their own sessions, so nothing else would stop them.
+    # the nodes run in their own sessions, so nothing else would stop them. SIGINT is set too: a
+    # shell starts background jobs with it ignored, and Python then leaves it ignored.
+    signal.signal(signal.SIGINT, _interrupt_on)
     signal.signal(signal.SIGTERM, _interrupt_on)
     signal.signal(signal.SIGHUP, _interrupt_on)
     root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
