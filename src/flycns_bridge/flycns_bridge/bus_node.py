@@ -59,6 +59,11 @@ def parse_episodes(text: str) -> list[int]:
     return out
 
 
+def _sent_mask(reports: dict[int, bool]) -> int:
+    """The sent mask (bit i = limb i) of one slot's reports, keyed by limb."""
+    return sum(int(sent) << limb for limb, sent in reports.items())
+
+
 class BusNode(Node):
     def __init__(self) -> None:
         super().__init__("bus")
@@ -241,7 +246,7 @@ class BusNode(Node):
             return
         while self.ascend_closed < self.step and len(self.ascended.get(self.ascend_closed + 1, {})) == NUM_LIMBS:
             step = self.ascend_closed + 1
-            mask = sum(int(sent) << limb for limb, sent in self.ascended.pop(step).items())
+            mask = _sent_mask(self.ascended.pop(step))
             self.acked_masks[step] = [mask, 0]
             self.ascend_closed = step
             if mask != ALL_LIMBS:
@@ -289,9 +294,8 @@ class BusNode(Node):
                 self.deadlines[(self.episode, step, BusSlot.PHASE_DESCEND)] = int(to_wall + up_deadline * 1e9)
                 self.deadlines[(self.episode, step, BusSlot.PHASE_ACT)] = int(to_wall + down_deadline * 1e9)
                 self._wait(lambda: len(self.ascended.get(step, {})) == NUM_LIMBS, up_deadline, due, step)
-                reports = self.ascended.pop(step, {})
+                mask = _sent_mask(self.ascended.pop(step, {}))
                 self.ascend_closed = step
-                mask = sum(int(sent) << limb for limb, sent in reports.items())
                 self._close_slot(BusSlot.PHASE_DESCEND, step, mask, up_deadline, due)
                 self._wait(lambda: step in self.descended, down_deadline, due, step)
                 self.descend_closed = step
