@@ -23,8 +23,12 @@ def bus():
     rclpy.shutdown()
 
 
-def _sense(node: BusNode, step: int) -> None:
-    node.on_ack(SlotAck(role=SlotAck.ROLE_SIM, episode=0, step=step, phase=BusSlot.PHASE_SENSE))
+def _ack(node: BusNode, **fields) -> None:
+    node.on_ack(SlotAck(bus_id=fields.pop("bus_id", node.bus_id), episode=0, **fields))
+
+
+def _sense(node: BusNode, step: int, **fields) -> None:
+    _ack(node, role=SlotAck.ROLE_SIM, step=step, phase=BusSlot.PHASE_SENSE, **fields)
 
 
 def _packet(node: BusNode, direction: Direction, limb: int, step: int) -> None:
@@ -33,7 +37,7 @@ def _packet(node: BusNode, direction: Direction, limb: int, step: int) -> None:
 
 
 def _silent_limb(node: BusNode, limb: int, step: int) -> None:
-    node.on_ack(SlotAck(role=SlotAck.ROLE_LIMB, limb=limb, episode=0, step=step, phase=BusSlot.PHASE_ASCEND))
+    _ack(node, role=SlotAck.ROLE_LIMB, limb=limb, step=step, phase=BusSlot.PHASE_ASCEND)
 
 
 def test_a_full_step_needs_no_slot_and_a_gated_one_gets_both(bus):
@@ -51,8 +55,7 @@ def test_a_full_step_needs_no_slot_and_a_gated_one_gets_both(bus):
         _silent_limb(node, limb, 1)
     assert published == [(BusSlot.PHASE_DESCEND, 1, 0b0100)]
     _packet(node, Direction.DESCENDING, 1, 1)
-    node.on_ack(SlotAck(role=SlotAck.ROLE_COORDINATOR, episode=0, step=1, phase=BusSlot.PHASE_DESCEND,
-                        sent_mask=0b0010))
+    _ack(node, role=SlotAck.ROLE_COORDINATOR, step=1, phase=BusSlot.PHASE_DESCEND, sent_mask=0b0010)
     assert published[-1] == (BusSlot.PHASE_ACT, 1, 0b0010)
     _sense(node, 2)
     assert [s.step for s in node.history] == [0, 1]
@@ -75,3 +78,11 @@ def test_reports_read_after_the_sim_moved_on_still_close_their_step_in_order(bus
     assert published == [] and node.descend_closed == 1
     assert [s.step for s in node.history] == [0, 1]
     assert all(s.packets == [4, 4] for s in node.history)
+
+
+def test_acks_of_another_bus_s_nodes_are_not_counted(bus):
+    node, _ = bus
+    _sense(node, 0, bus_id=node.bus_id ^ 1)
+    assert node.step == -1  # the sim of another graph did not open this bus's step
+    _sense(node, 0)
+    assert node.step == 0

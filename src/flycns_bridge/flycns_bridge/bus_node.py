@@ -91,6 +91,9 @@ class BusNode(Node):
                 topic = limb_topic(i, _TOPIC_LEAF[d])
                 self.watch.append(self.create_subscription(
                     BusPacket, topic, lambda raw, d=d, i=i: self.on_packet(d, i, raw), qos(topic), raw=True))
+        # Names this run of the bus in its slots; nodes echo it, so acks of another graph's nodes
+        # on the same domain are not taken for this graph's.
+        self.bus_id = int.from_bytes(os.urandom(4), "little") or 1
         self.meter = BusMeter()
         self.history: list[StepStats] = []
         self.close_times: list[float] = []
@@ -123,7 +126,7 @@ class BusNode(Node):
     def _slot(self, phase: int, step: int, mask: int = 0) -> None:
         """Publish a slot, with its deadline if the realtime schedule set one (it bounds the receivers' wait)."""
         pub = self.pub_slot[slot_topic(phase)]
-        slot = pub.new(episode=self.episode, step=step, phase=phase, sent_mask=mask)
+        slot = pub.new(bus_id=self.bus_id, episode=self.episode, step=step, phase=phase, sent_mask=mask)
         deadline = self.deadlines.get((self.episode, step, phase))
         if deadline is not None:
             slot.deadline.sec, slot.deadline.nanosec = divmod(deadline, 1_000_000_000)
@@ -139,19 +142,23 @@ class BusNode(Node):
         self._slot(BusSlot.PHASE_EPISODE_START, 0)
 
     def on_timer(self) -> None:
+        handshaking = not self.started >= self.expected
+        # The bus that comes second gives way. Discovery is not ordered: this bus may hear
+        # another graph's nodes before that graph's bus, so it keeps looking until its own
+        # nodes have answered, which takes them longer than discovery.
+        if handshaking and self.episode_index == 0 and self.count_publishers(SLOT_TOPIC) > 1:
+            domain = os.environ.get("ROS_DOMAIN_ID", "0")
+            self.get_logger().error(f"another bus publishes {SLOT_TOPIC} on ROS_DOMAIN_ID={domain}: two graphs "
+                                    "on one domain would mix their traffic; use another ROS_DOMAIN_ID")
+            self.exit_code = 3
+            self.finished = True
+            return
         if self.episode is None:
-            if self.count_publishers(SLOT_TOPIC) > 1:
-                domain = os.environ.get("ROS_DOMAIN_ID", "0")
-                self.get_logger().error(f"another bus publishes {SLOT_TOPIC} on ROS_DOMAIN_ID={domain}: two graphs "
-                                        "on one domain would mix their traffic; use another ROS_DOMAIN_ID")
-                self.exit_code = 3
-                self.finished = True
-                return
             # Discovery: start once every node listens to the slots and talks on the acks.
             if self._all_listening() and self.count_publishers(ACK_TOPIC) >= len(self.expected):
                 self._start_episode()
             return
-        if self.episode is not None and not self.started >= self.expected:
+        if handshaking:
             if time.monotonic() - self.last_progress > 1.0:
                 self._slot(BusSlot.PHASE_EPISODE_START, 0)  # a node that joined late hears it again
             return
@@ -185,7 +192,7 @@ class BusNode(Node):
         return ["the sim's next step (it waits for the four commands)"]
 
     def on_ack(self, ack: SlotAck) -> None:
-        if ack.episode != self.episode:
+        if ack.episode != self.episode or ack.bus_id != self.bus_id:
             return
         name = {SlotAck.ROLE_SIM: "sim", SlotAck.ROLE_COORDINATOR: "coordinator",
                 SlotAck.ROLE_CENTRAL: "central", SlotAck.ROLE_RECORDER: "recorder"}.get(ack.role, f"limb{ack.limb}")

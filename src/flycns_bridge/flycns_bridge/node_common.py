@@ -8,6 +8,7 @@ import sys
 from typing import Any, Callable
 
 import rclpy
+from flycns_msgs.msg import BusSlot, SlotAck
 from rclpy.node import Node
 
 from . import qos as qos_names
@@ -119,15 +120,32 @@ def subscribe_flat(node: Node, msg_type: Any, topic: str, callback: Callable[[An
 
 
 class BusReporter:
-    """A node's voice on /bus/ack: its acks, with the bad packets it refused since the last one
-    (for the record: the bus counts bad packets itself, from its own readers)."""
+    """A node's link to one bus: which bus's slots it follows, and its voice on /bus/ack (its acks,
+    with the bad packets it refused since the last one; the bus counts bad packets itself too).
+
+    A node follows the bus whose EPISODE_START it heard first, for its whole life (it exits at
+    that bus's STOP). Another bus on the same domain, a second graph started by mistake, can
+    then neither reset this node nor count it as one of its own.
+    """
 
     def __init__(self, node: Node, role: int, limb: int = 0) -> None:
-        from flycns_msgs.msg import SlotAck
-
         self.node, self.role, self.limb = node, role, limb
         self.pub = FlatPublisher(node, SlotAck, ACK_TOPIC, control_qos())
         self.rejected = 0
+        self.bus_id: int | None = None
+
+    def follows(self, slot) -> bool:
+        """Whether to act on `slot`; binds to its bus on the first EPISODE_START."""
+        if slot.bus_id == self.bus_id:
+            return True
+        if self.bus_id is None and slot.phase == BusSlot.PHASE_EPISODE_START:
+            self.bus_id = int(slot.bus_id)
+            return True
+        if self.bus_id is not None:
+            self.node.get_logger().warning(
+                f"ignoring slots of bus {slot.bus_id:08x}: this node follows bus {self.bus_id:08x}",
+                throttle_duration_sec=5.0)
+        return False
 
     def reject(self, why: str) -> None:
         self.rejected += 1
@@ -135,9 +153,9 @@ class BusReporter:
 
     def ack(self, episode: int | None, step: int, phase: int, sent_mask: int = 0, refused_mask: int = 0,
             episode_over: bool = False) -> None:
-        msg = self.pub.new(role=self.role, limb=self.limb, episode=episode or 0, step=int(step), phase=phase,
-                           sent_mask=sent_mask, refused_mask=refused_mask, rejected=self.rejected,
-                           episode_over=episode_over)
+        msg = self.pub.new(bus_id=self.bus_id or 0, role=self.role, limb=self.limb, episode=episode or 0,
+                           step=int(step), phase=phase, sent_mask=sent_mask, refused_mask=refused_mask,
+                           rejected=self.rejected, episode_over=episode_over)
         self.rejected = 0
         self.pub.publish(msg)
 

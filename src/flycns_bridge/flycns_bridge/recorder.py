@@ -87,6 +87,8 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(self.subs)} topics into {self.bag.folder}")
 
     def on_slot(self, slot: BusSlot) -> None:
+        if not self.bus.follows(slot):
+            return
         if slot.phase == BusSlot.PHASE_EPISODE_START and self.handshake:
             self._ack_when_hearing(slot)
         elif slot.phase == BusSlot.PHASE_STOP:

@@ -49,6 +49,8 @@ class CentralNode(Node):
         self.get_logger().info(f"central actor ready from {policy.folder}")
 
     def on_slot(self, slot: BusSlot) -> None:
+        if not self.bus.follows(slot):
+            return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)

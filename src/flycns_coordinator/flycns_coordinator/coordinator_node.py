@@ -61,6 +61,8 @@ class CoordinatorNode(Node):
         self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
 
     def on_slot(self, slot: BusSlot) -> None:
+        if not self.bus.follows(slot):
+            return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)

@@ -66,6 +66,8 @@ class LimbNode(Node):
 
     # -- bus slots ---------------------------------------------------------------------------
     def on_slot(self, slot: BusSlot) -> None:
+        if not self.bus.follows(slot):
+            return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             self.episode, self.step, self.acted = int(slot.episode), None, None
             self.agent.reset(self.episode)

@@ -14,6 +14,8 @@ uint8 PHASE_ACT=4            # descending slot closed: the limbs act
 uint8 PHASE_STOP=5           # the run is over: nodes flush their records and exit
 
 std_msgs/Header header
+uint32 bus_id          # the run of the bus that published this slot (random per start): a node
+                       # follows the bus it first heard, so a second graph on the domain cannot steer it
 uint32 episode
 uint32 step
 uint8 phase

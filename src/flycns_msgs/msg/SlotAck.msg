@@ -11,6 +11,7 @@ uint8 ROLE_CENTRAL=3
 uint8 ROLE_RECORDER=4
 
 std_msgs/Header header
+uint32 bus_id          # the bus_id of the slots this node follows: a bus counts only its own nodes
 uint8 role
 uint8 limb             # for ROLE_LIMB: which limb
 uint32 episode

@@ -95,6 +95,8 @@ class SimNode(Node):
 
     # -- bus slots -----------------------------------------------------------------------------
     def on_slot(self, slot: BusSlot) -> None:
+        if not self.bus.follows(slot):
+            return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             self.episode, self.t = int(slot.episode), 0
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)

@@ -1,0 +1,40 @@
+"""A node follows one bus: the first whose EPISODE_START it hears, and its acks name that bus."""
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
+from flycns_msgs.msg import BusSlot, SlotAck  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+
+from flycns_bridge import wire  # noqa: E402
+from flycns_bridge.node_common import BusReporter  # noqa: E402
+
+
+@pytest.fixture
+def reporter():
+    rclpy.init()
+    node = Node("reporter_test")
+    yield BusReporter(node, SlotAck.ROLE_LIMB, limb=2)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def _slot(bus_id: int, phase: int) -> BusSlot:
+    return BusSlot(bus_id=bus_id, episode=0, step=0, phase=phase)
+
+
+def test_a_node_follows_the_first_bus_that_starts_an_episode(reporter):
+    assert not reporter.follows(_slot(7, BusSlot.PHASE_ACT))  # a running bus's slot binds nothing
+    assert reporter.follows(_slot(9, BusSlot.PHASE_EPISODE_START))
+    assert reporter.follows(_slot(9, BusSlot.PHASE_ACT))
+    assert not reporter.follows(_slot(7, BusSlot.PHASE_EPISODE_START))  # a second bus cannot reset it
+    assert not reporter.follows(_slot(7, BusSlot.PHASE_STOP))
+    assert reporter.follows(_slot(9, BusSlot.PHASE_STOP))
+
+
+def test_acks_carry_the_followed_bus_id(reporter):
+    sent: list[bytes] = []
+    reporter.pub.pub.publish = sent.append
+    reporter.follows(_slot(0xDEADBEEF, BusSlot.PHASE_EPISODE_START))
+    reporter.ack(0, 0, BusSlot.PHASE_EPISODE_START)
+    ack = wire.codec(SlotAck).deserialize(sent[0])
+    assert (ack.bus_id, ack.role, ack.limb) == (0xDEADBEEF, SlotAck.ROLE_LIMB, 2)
