@@ -51,6 +51,8 @@ def _torch():
 
     # Batch-1 calls of small networks gain nothing from intra-op threads, and two threads
     # collapse (about 10x slower) as soon as another process holds a core (TOOLCHAIN.md).
+    # Every artifact call runs under inference_mode rather than no_grad: it also skips the
+    # autograd dispatch layer, about a tenth of a batch-1 call (same kernels, same numbers).
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     return torch
@@ -66,7 +68,7 @@ def _warm_up(call) -> None:
     optimized plan, which made the first control steps several times slower than the rest (late
     packets at the start of every realtime run). The kernels are the same, so results are not changed."""
     torch = _torch()
-    with torch.no_grad():
+    with torch.inference_mode():
         for _ in range(WARM_UP_CALLS):
             call(torch)
 
@@ -96,7 +98,7 @@ class LimbAgent:
     def ascend(self, limb_obs: np.ndarray, step: int) -> tuple[np.ndarray, bool, float]:
         """Encode this step's observation (9,); return (ascending message, send?, p_eff)."""
         torch = _torch()
-        with torch.no_grad():
+        with torch.inference_mode():
             obs = torch.from_numpy(np.asarray(limb_obs, dtype=np.float32).reshape(1, -1))
             self._h, msg, logit = self.module.ascend(obs, self._limb_id)
         g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING)
@@ -115,7 +117,7 @@ class LimbAgent:
         if self._h is None:
             raise RuntimeError("act() before ascend() in this step")
         torch = _torch()
-        with torch.no_grad():
+        with torch.inference_mode():
             action = self.module.act(
                 self._h, torch.from_numpy(self.down_cache), torch.from_numpy(self.down_age)
             )
@@ -151,7 +153,7 @@ class CoordinatorAgent:
     def coordinate(self, global_obs: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Descending messages (4, 32), send decisions (4,) and p_eff (4,) for this step."""
         torch = _torch()
-        with torch.no_grad():
+        with torch.inference_mode():
             obs = torch.from_numpy(np.asarray(global_obs, dtype=np.float32).reshape(1, -1))
             _, msg, logit = self.module.coordinate(
                 obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age)
@@ -172,6 +174,6 @@ class CentralAgent:
 
     def act(self, state: np.ndarray) -> np.ndarray:
         torch = _torch()
-        with torch.no_grad():
+        with torch.inference_mode():
             obs = torch.from_numpy(np.asarray(state, dtype=np.float32).reshape(1, -1))
             return self.module(obs).numpy().reshape(NUM_LIMBS * JOINTS_PER_LIMB)
