@@ -11,7 +11,7 @@ import torch
 from fake_env import FakeEnv
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
-from flycns_learning.train import Trainer, default_config
+from flycns_learning.train import Trainer, adopt_checkpoint, default_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RELOAD = r"""
@@ -95,3 +95,26 @@ def test_same_seed_gives_the_same_run(tmp_path):
     for _ in range(2):
         a.iterate(), b.iterate()
     torch.testing.assert_close(_params(a), _params(b), rtol=0, atol=0)
+
+
+def test_resume_from_a_source_seeds_the_run_once_and_then_its_own_progress_wins(tmp_path):
+    f = lambda: FakeEnv(8, seed=3)
+    source = _trainer(tmp_path / "source", f)
+    source.iterate()
+    source.save()
+    out = tmp_path / "continued"
+    assert adopt_checkpoint(out, tmp_path / "source" / "checkpoint.pt")
+    run = _trainer(out, f)
+    assert run.try_resume() and run.iteration == 1
+    run.iterate()
+    run.save()
+    # The same command again: OUT's own checkpoint (iteration 2) is kept, not the source's.
+    assert not adopt_checkpoint(out, tmp_path / "source" / "checkpoint.pt")
+    again = _trainer(out, f)
+    assert again.try_resume() and again.iteration == 2
+
+
+def test_resume_from_a_missing_checkpoint_names_it(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint to resume from"):
+        adopt_checkpoint(tmp_path / "out", tmp_path / "nowhere.pt")
+    assert not (tmp_path / "out" / "checkpoint.pt").exists()

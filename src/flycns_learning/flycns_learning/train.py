@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -77,6 +78,21 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
 
     return Go1JoystickEnv(num_envs or cfg.ppo.num_envs, config=Go1EnvConfig(noise_level=cfg.noise_level),
                           seed=cfg.seed if seed is None else seed, num_threads=cfg.env_threads)
+
+
+def adopt_checkpoint(out_dir: str | pathlib.Path, source: str | pathlib.Path) -> bool:
+    """Start the run in `out_dir` from `source` (another run's checkpoint), unless `out_dir` has a
+    checkpoint of its own: re-running the same command then resumes its progress, not the source's."""
+    own = pathlib.Path(out_dir) / "checkpoint.pt"
+    if own.exists():
+        return False
+    if not pathlib.Path(source).is_file():
+        raise FileNotFoundError(f"{source}: no checkpoint to resume from")
+    own.parent.mkdir(parents=True, exist_ok=True)
+    tmp = own.with_name(own.name + ".tmp")
+    shutil.copyfile(source, tmp)
+    os.replace(tmp, own)  # a kill mid-copy leaves no half checkpoint for the next run to resume
+    return True
 
 
 class Trainer:
