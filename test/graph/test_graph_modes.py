@@ -1,5 +1,7 @@
-"""Realtime timing, the /cmd_vel command source, a recorder killed mid-run, SCHED_FIFO nodes."""
+"""Realtime timing, the /cmd_vel command source, a recorder killed mid-run or joining late, SCHED_FIFO nodes."""
 import os
+import pathlib
+import subprocess
 import threading
 import time
 
@@ -80,6 +82,32 @@ def test_a_killed_recorder_leaves_a_readable_bag(tmp_path):
     assert len(contents.messages) > 100
     report = audit(bag)
     assert report["truncated"] and report["packets"] > 0
+
+
+def test_scripts_record_joins_a_running_graph_and_closes_its_bag_at_the_end(tmp_path):
+    """scripts/record started a few seconds into a run (usually after the episode began, so it
+    hears no EPISODE_START) follows the graph's bus and exits on its STOP with a complete bag."""
+    bag, recorder = tmp_path / "bag", []
+    script = pathlib.Path(__file__).resolve().parents[2] / "scripts" / "record"
+
+    def start_recorder(procs):
+        def later():
+            time.sleep(6.0)
+            recorder.append(subprocess.Popen(["bash", str(script), str(bag)], stdout=subprocess.DEVNULL,
+                                             stderr=subprocess.STDOUT))
+        threading.Thread(target=later, daemon=True).start()
+
+    try:
+        run(GraphConfig(policy=policy_dir("full"), out=tmp_path / "run", steps=3000, timeout=120),
+            on_start=start_recorder)
+        assert recorder and recorder[0].wait(timeout=30) == 0  # it stopped by itself, without a signal
+    finally:
+        for p in recorder:
+            p.kill()  # never leave a recorder behind on the test domain
+    contents = read_messages(bag)
+    assert contents.truncated is None
+    topics = {m.topic for m in contents.messages}
+    assert {"/limb_2/ascending", "/limb_2/descending", "/bus/slot"} <= topics
 
 
 def test_rt_priority_puts_every_node_under_sched_fifo_or_refuses_before_starting(tmp_path):

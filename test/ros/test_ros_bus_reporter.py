@@ -38,3 +38,15 @@ def test_acks_carry_the_followed_bus_id(reporter):
     reporter.ack(0, 0, BusSlot.PHASE_EPISODE_START)
     ack = wire.codec(SlotAck).deserialize(sent[0])
     assert (ack.bus_id, ack.role, ack.limb) == (0xDEADBEEF, SlotAck.ROLE_LIMB, 2)
+
+
+def test_an_observer_joining_a_running_graph_follows_the_first_slot_it_hears():
+    rclpy.init()
+    node = Node("late_reporter_test")
+    try:
+        late = BusReporter(node, SlotAck.ROLE_RECORDER, joins_late=True)
+        assert late.follows(_slot(7, BusSlot.PHASE_STOP))  # lockstep FULL publishes no slot before it
+        assert not late.follows(_slot(9, BusSlot.PHASE_EPISODE_START))
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()

@@ -125,20 +125,21 @@ class BusReporter:
 
     A node follows the bus whose EPISODE_START it heard first, for its whole life (it exits at
     that bus's STOP). Another bus on the same domain, a second graph started by mistake, can
-    then neither reset this node nor count it as one of its own.
+    then neither reset this node nor count it as one of its own. An observer that attaches to a
+    running graph (`joins_late`, e.g. scripts/record) follows the bus of the first slot it hears.
     """
 
-    def __init__(self, node: Node, role: int, limb: int = 0) -> None:
-        self.node, self.role, self.limb = node, role, limb
+    def __init__(self, node: Node, role: int, limb: int = 0, joins_late: bool = False) -> None:
+        self.node, self.role, self.limb, self.joins_late = node, role, limb, joins_late
         self.pub = FlatPublisher(node, SlotAck, ACK_TOPIC, control_qos())
         self.rejected = 0
         self.bus_id: int | None = None
 
     def follows(self, slot) -> bool:
-        """Whether to act on `slot`; binds to its bus on the first EPISODE_START."""
+        """Whether to act on `slot`; binds to its bus on the first EPISODE_START (any slot if joining late)."""
         if slot.bus_id == self.bus_id:
             return True
-        if self.bus_id is None and slot.phase == BusSlot.PHASE_EPISODE_START:
+        if self.bus_id is None and (self.joins_late or slot.phase == BusSlot.PHASE_EPISODE_START):
             self.bus_id = int(slot.bus_id)
             return True
         if self.bus_id is not None:

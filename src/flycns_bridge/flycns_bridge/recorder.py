@@ -81,7 +81,7 @@ class RecorderNode(Node):
             self.subs.append(self.create_subscription(
                 cls, topic, lambda raw, t=topic: self.bag.write(t, raw, time.time_ns()), qos, raw=True))
         self.create_subscription(BusSlot, SLOT_TOPIC, self.on_slot, control_qos())
-        self.bus = BusReporter(self, SlotAck.ROLE_RECORDER)
+        self.bus = BusReporter(self, SlotAck.ROLE_RECORDER, joins_late=not self.handshake)
         self.create_timer(FLUSH_PERIOD_S, self.bag.flush)
         self.finished = False
         self.get_logger().info(f"recording {len(self.subs)} topics into {self.bag.folder}")
