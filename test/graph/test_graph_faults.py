@@ -122,6 +122,26 @@ def test_ctrl_c_or_sigterm_stops_every_process(tmp_path, sig):
     assert not [name for name, pid in pids.items() if _alive(pid)]
 
 
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_sigterm_to_a_benchmark_stops_its_graph_too():
+    bench = subprocess.Popen([sys.executable, str(REPO / "scripts" / "bench_graph"), "--policy", str(policy_dir("full")),
+                              "--lockstep-steps", "100000", "--realtime-s", "0"], env=dict(os.environ), cwd=REPO,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(_children(bench.pid)) < 7:  # sim, bus, 4 limbs, coordinator
+        time.sleep(0.1)
+    nodes = _children(bench.pid)
+    assert len(nodes) == 7
+    time.sleep(3.0)
+    bench.send_signal(signal.SIGTERM)
+    bench.wait(timeout=30)
+    assert not [pid for pid in nodes if _alive(pid)]
+
+
 def test_a_second_graph_on_the_same_domain_is_refused(tmp_path):
     first = threading.Thread(target=lambda: pytest.raises(RuntimeError, run, GraphConfig(
         policy=policy_dir("full"), out=tmp_path / "first", steps=100000, timeout=25)), daemon=True)

@@ -355,13 +355,18 @@ def _interrupt_on(signum: int, _frame) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def stop_on_signals() -> None:
+    """Make SIGTERM (timeout, kill, CI) and SIGHUP (a closed terminal) stop a graph as Ctrl-C does.
+
+    The nodes run in their own sessions, so nothing else would stop them if this process died.
+    SIGINT is set too: a shell starts background jobs with it ignored, and Python keeps it so.
+    Every program that calls `run` calls this first."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _interrupt_on)
+
+
 def main(argv: list[str] | None = None) -> int:
-    # SIGTERM (timeout, kill, CI) and SIGHUP (closed terminal) stop the graph as Ctrl-C does:
-    # the nodes run in their own sessions, so nothing else would stop them. SIGINT is set too: a
-    # shell starts background jobs with it ignored, and Python then leaves it ignored.
-    signal.signal(signal.SIGINT, _interrupt_on)
-    signal.signal(signal.SIGTERM, _interrupt_on)
-    signal.signal(signal.SIGHUP, _interrupt_on)
+    stop_on_signals()
     root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
     ap = argparse.ArgumentParser(prog="start_graph", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
