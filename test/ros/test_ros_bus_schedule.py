@@ -1,5 +1,5 @@
-"""The lockstep schedule of the bus node, driven by hand: which slots it publishes, in what order,
-and how it closes steps whose reports reach it late (no other process, no spinning)."""
+"""The lockstep schedule of the bus node, driven by hand: how it closes steps from the senders'
+reports, in order, also when they reach it late, without publishing slots (no other process, no spinning)."""
 import numpy as np
 import pytest
 
@@ -40,24 +40,26 @@ def _silent_limb(node: BusNode, limb: int, step: int) -> None:
     _ack(node, role=SlotAck.ROLE_LIMB, limb=limb, step=step, phase=BusSlot.PHASE_ASCEND)
 
 
-def test_a_full_step_needs_no_slot_and_a_gated_one_gets_both(bus):
+def test_lockstep_closes_full_and_gated_steps_without_publishing_a_slot(bus):
+    """Receivers hear the senders' packets and acks themselves: the bus only meters and closes."""
     node, published = bus
     _sense(node, 0)
     for limb in range(NUM_LIMBS):
         _packet(node, Direction.ASCENDING, limb, 0)
     for limb in range(NUM_LIMBS):
         _packet(node, Direction.DESCENDING, limb, 0)
-    assert published == [] and (node.ascend_closed, node.descend_closed) == (0, 0)
+    assert (node.ascend_closed, node.descend_closed) == (0, 0)
 
     _sense(node, 1)
     _packet(node, Direction.ASCENDING, 2, 1)
     for limb in (0, 1, 3):
         _silent_limb(node, limb, 1)
-    assert published == [(BusSlot.PHASE_DESCEND, 1, 0b0100)]
+    assert node.ascend_closed == 1 and node.descend_closed == 0  # the coordinator has not reported
     _packet(node, Direction.DESCENDING, 1, 1)
     _ack(node, role=SlotAck.ROLE_COORDINATOR, step=1, phase=BusSlot.PHASE_DESCEND, sent_mask=0b0010)
-    assert published[-1] == (BusSlot.PHASE_ACT, 1, 0b0010)
+    assert node.descend_closed == 1
     _sense(node, 2)
+    assert published == []
     assert [s.step for s in node.history] == [0, 1]
     assert [s.bits for s in node.history] == [[4 * 1028, 4 * 1028], [1028, 1028]]
 

@@ -1,19 +1,21 @@
 """Bus node: the schedule of the FlyCNS bus, its meter and its statistics.
 
 It owns the step schedule (/bus/slot, /bus/slot_sense, /bus/slot_descend, /bus/slot_act), hears the nodes'
-acknowledgements (/bus/ack), watches the eight packet topics as raw CDR (logical bits by the
-codec's rules, real wire bytes), and publishes /bus/stats once per closed step while anyone
-listens (every step also goes to the `stats_path` file).
+acknowledgements (/bus/ack, /bus/ack_ascend, /bus/ack_descend), watches the eight packet topics as
+raw CDR (logical bits by the codec's rules, real wire bytes), and publishes /bus/stats once per
+closed step while anyone listens (every step also goes to the `stats_path` file).
 
 A sender's packet is its report that it finished its phase: a node acks only what the packets
-cannot say (it sent nothing, or not to every limb, or was refused by the cap).
+cannot say (it sent nothing, or not to every limb, or was refused by the cap). The receivers of a
+phase hear its acks too, so each closes its own slot as soon as every sender has reported.
 
-  lockstep  a slot closes when every sender has reported; deterministic, as fast as the machine
-            allows. The slot is published only if some packet of it was not sent: a receiver
-            holding all its packets has nothing to wait for, so it goes on without one.
+  lockstep  a step's slots close when every sender has reported; deterministic, as fast as the
+            machine allows. The bus meters and closes the steps but publishes no per-step slot:
+            the receivers already hold every report it would relay.
   realtime  50 Hz on the wall clock; slots close at fixed offsets into the period, and a packet
             sent after its slot's deadline, by its header stamp, counts as a deadline miss (the
-            receiver uses it next step); a slot's mask then says what the bus held at the close.
+            receiver uses it next step). The slot goes out at its deadline, with the mask of what
+            the bus held by then, for a receiver still missing a report.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from .bus_spec import ALL_LIMBS, FULL_BITS_PER_STEP, NUM_LIMBS, Direction
 from .metering import BusMeter, StepStats
 from .node_common import (
     ACK_TOPIC,
+    ACK_TOPICS,
     SLOT_TOPIC,
     SLOT_TOPICS,
     STATS_TOPIC,
@@ -83,8 +86,9 @@ class BusNode(Node):
         self.pub_slot = {topic: FlatPublisher(self, BusSlot, topic, control_qos()) for topic in SLOT_TOPICS}
         self.pub_stats = FlatPublisher(self, BusStats, STATS_TOPIC, 100)
         self._packet_codec = wire.codec(BusPacket)
-        subscribe_flat(self, SlotAck, ACK_TOPIC, self.on_ack, control_qos(),
-                       lambda why: self.get_logger().warning(why, throttle_duration_sec=1.0))
+        for topic in ACK_TOPICS:
+            subscribe_flat(self, SlotAck, topic, self.on_ack, control_qos(),
+                           lambda why: self.get_logger().warning(why, throttle_duration_sec=1.0))
         self.watch = []
         for d in Direction:
             for i in range(NUM_LIMBS):
@@ -247,7 +251,7 @@ class BusNode(Node):
     def _maybe_descend(self) -> None:
         """Lockstep: close every begun ascending slot whose four reports are in, oldest first.
 
-        Nobody waits for the bus in a step where every packet was sent, so the sim may already
+        Nobody waits for the bus (the coordinator hears the same reports), so the sim may already
         be a step ahead when this process reads the last reports of the one before."""
         if self.realtime or self.architecture != "modular":
             return
@@ -256,8 +260,6 @@ class BusNode(Node):
             mask = _sent_mask(self.ascended.pop(step))
             self.acked_masks[step] = [mask, 0]
             self.ascend_closed = step
-            if mask != ALL_LIMBS:
-                self._slot(BusSlot.PHASE_DESCEND, step, mask)  # the coordinator waits for it
             self._maybe_act()
 
     def _maybe_act(self) -> None:
@@ -269,17 +271,15 @@ class BusNode(Node):
             mask = self.descended.pop(step)
             self.acked_masks[step][1] = mask
             self.descend_closed = step
-            if mask != ALL_LIMBS:
-                self._slot(BusSlot.PHASE_ACT, step, mask)  # limbs without a packet wait for it
 
     # -- realtime ------------------------------------------------------------------------------
     def _realtime_loop(self) -> None:
         # Tick k opens step k (the sim steps with the newest commands of step k-1); the last
         # tick only lets the sim apply the commands of the final step. A slot closes as soon as
-        # every sender has reported, or at its deadline; receivers wait for the announced packets
-        # until that deadline, and a packet sent later than it is a deadline miss.
-        # A slot in which every packet was sent tells its receivers nothing they do not hold, so
-        # it goes out at its deadline, after they have moved on, for one that lost a packet.
+        # every sender has reported, or at its deadline; a packet sent later than it is a
+        # deadline miss. Receivers hear the reports themselves and go on as soon as they have
+        # all of theirs, so the slot goes out at its deadline: it releases a receiver still
+        # waiting for a late or lost report, with the mask of what the bus held by then.
         t0 = time.perf_counter()
         for step in range(self.steps + 1):
             if self.finished or self.episode is None:
@@ -312,7 +312,7 @@ class BusNode(Node):
                 self._wait(lambda: not due, max([t for t, _, _ in due], default=0.0), due, step)
 
     def _close_slot(self, phase: int, step: int, mask: int, deadline: float, due: list) -> None:
-        if mask == ALL_LIMBS and time.perf_counter() < deadline:
+        if time.perf_counter() < deadline:
             due.append((deadline, phase, mask))
         else:
             self._slot(phase, step, mask)

@@ -22,13 +22,25 @@ ACT_SLOT_TOPIC = "/bus/slot_act"  # ACT (descending slot closed): the limbs
 SLOT_TOPICS = (SLOT_TOPIC, SENSE_SLOT_TOPIC, DESCEND_SLOT_TOPIC, ACT_SLOT_TOPIC)
 # BusSlot.PHASE_SENSE, PHASE_DESCEND, PHASE_ACT
 _PHASE_TOPIC = {1: SENSE_SLOT_TOPIC, 3: DESCEND_SLOT_TOPIC, 4: ACT_SLOT_TOPIC}
-ACK_TOPIC = "/bus/ack"
+# Acks go where someone acts on them: a limb that sent nothing tells the coordinator as well as
+# the bus, and a coordinator that skipped a limb tells the limbs, so a receiver closes its own
+# slot from the senders' reports, without waiting for the bus to relay them.
+ACK_TOPIC = "/bus/ack"  # EPISODE_START (every node) and SENSE (the sim): the bus
+ASCEND_ACK_TOPIC = "/bus/ack_ascend"  # ASCEND, a limb that sent no packet: the bus and the coordinator
+DESCEND_ACK_TOPIC = "/bus/ack_descend"  # DESCEND, a coordinator that did not send to every limb: bus, limbs
+ACK_TOPICS = (ACK_TOPIC, ASCEND_ACK_TOPIC, DESCEND_ACK_TOPIC)
+_PHASE_ACK_TOPIC = {2: ASCEND_ACK_TOPIC, 3: DESCEND_ACK_TOPIC}  # BusSlot.PHASE_ASCEND, PHASE_DESCEND
 STATS_TOPIC = "/bus/stats"
 
 
 def slot_topic(phase: int) -> str:
     """The topic a slot of `phase` (a BusSlot.PHASE_* value) is published on."""
     return _PHASE_TOPIC.get(int(phase), SLOT_TOPIC)
+
+
+def ack_topic(phase: int) -> str:
+    """The topic an ack of `phase` (a BusSlot.PHASE_* value) is published on."""
+    return _PHASE_ACK_TOPIC.get(int(phase), ACK_TOPIC)
 
 
 def limb_topic(limb: int, leaf: str) -> str:
@@ -129,11 +141,19 @@ class BusReporter:
     running graph (`joins_late`, e.g. scripts/record) follows the bus of the first slot it hears.
     """
 
-    def __init__(self, node: Node, role: int, limb: int = 0, joins_late: bool = False) -> None:
+    def __init__(self, node: Node, role: int, limb: int = 0, step_phase: int | None = None,
+                 joins_late: bool = False) -> None:
         self.node, self.role, self.limb, self.joins_late = node, role, limb, joins_late
         self.pub = FlatPublisher(node, SlotAck, ACK_TOPIC, control_qos())
+        # The phase this node reports every step, if its acks have a topic of their own.
+        self.step_pub = self.pub if step_phase is None or ack_topic(step_phase) == ACK_TOPIC \
+            else FlatPublisher(node, SlotAck, ack_topic(step_phase), control_qos())
         self.rejected = 0
         self.bus_id: int | None = None
+
+    def same_bus(self, ack) -> bool:
+        """Whether an ack another node sent is from a node of the bus this one follows."""
+        return self.bus_id is not None and ack.bus_id == self.bus_id
 
     def follows(self, slot) -> bool:
         """Whether to act on `slot`; binds to its bus on the first EPISODE_START (any slot if joining late)."""
@@ -158,7 +178,7 @@ class BusReporter:
                            step=int(step), phase=phase, sent_mask=sent_mask, refused_mask=refused_mask,
                            rejected=self.rejected, episode_over=episode_over)
         self.rejected = 0
-        self.pub.publish(msg)
+        (self.pub if ack_topic(phase) == ACK_TOPIC else self.step_pub).publish(msg)
 
 
 def stamp(node: Node, header) -> None:
@@ -204,13 +224,13 @@ def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], Non
     timer = node.create_timer(period, retry)
 
 
-def when_matched(node: Node, publishers: list, callback: Callable[[], None]) -> None:
-    """Call `callback` once every publisher has a matched subscription.
+def when_matched(node: Node, readers: list[tuple[Any, int]], callback: Callable[[], None]) -> None:
+    """Call `callback` once each publisher has at least its number of matched subscriptions.
 
     Reliable but volatile topics drop what is published before a reader matches, so a node
-    reports itself ready only when its readers can hear it.
+    reports itself ready only when every reader that acts on it can hear it.
     """
-    when_ready(node, lambda: all(pub.get_subscription_count() > 0 for pub in publishers), callback)
+    when_ready(node, lambda: all(pub.get_subscription_count() >= n for pub, n in readers), callback)
 
 
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:

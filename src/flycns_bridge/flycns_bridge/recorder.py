@@ -20,7 +20,7 @@ from . import qos as qos_names
 from .bag import BagWriter, qos_yaml
 from .bus_spec import NUM_LIMBS
 from .node_common import (
-    ACK_TOPIC,
+    ACK_TOPICS,
     SLOT_TOPIC,
     SLOT_TOPICS,
     STATS_TOPIC,
@@ -38,7 +38,8 @@ FLUSH_PERIOD_S = 1.0
 
 def bus_topics() -> dict[str, type]:
     """The bus traffic and its control: what an audit needs."""
-    topics: dict[str, type] = {STATS_TOPIC: BusStats, ACK_TOPIC: SlotAck, **{t: BusSlot for t in SLOT_TOPICS}}
+    topics: dict[str, type] = {STATS_TOPIC: BusStats, **{t: SlotAck for t in ACK_TOPICS},
+                               **{t: BusSlot for t in SLOT_TOPICS}}
     for i in range(NUM_LIMBS):
         topics[limb_topic(i, "ascending")] = BusPacket
         topics[limb_topic(i, "descending")] = BusPacket
@@ -73,7 +74,7 @@ class RecorderNode(Node):
         self.bag = BagWriter(folder)
         self.subs = []
         for topic, cls in (all_topics() if everything else bus_topics()).items():
-            control = topic in (*SLOT_TOPICS, ACK_TOPIC)
+            control = topic in (*SLOT_TOPICS, *ACK_TOPICS)
             profile = "reliable" if control else choose.overrides.get(topic, choose.default)
             spec = qos_names.parse_profile(profile)
             self.bag.add_topic(topic, _type_name(cls), qos_yaml(spec.reliable, spec.depth))

@@ -55,7 +55,7 @@ class CentralNode(Node):
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             self.limbs, self.body = {}, None
-            when_matched(self, self.pub_cmd + [self.bus.pub],
+            when_matched(self, [(p, 1) for p in self.pub_cmd] + [(self.bus.pub, 1)],
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True

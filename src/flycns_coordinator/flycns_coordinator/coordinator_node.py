@@ -1,9 +1,10 @@
 """Coordinator node: the global controller of the FlyCNS bus.
 
-Keeps the four ascending caches from /limb_i/ascending. Once it holds all four packets of the
-step, or else when the bus closes the ascending slot (/bus/slot_descend) and says which were
-sent, it computes h^G from /body/state and sends each limb's descending message on
-/limb_i/descending if that limb's gate sends; it acks the phase only if some limb got nothing.
+Keeps the four ascending caches from /limb_i/ascending. Once every limb has reported the step,
+by its packet or by its ack that it sent none (/bus/ack_ascend), or else (realtime) when the bus
+closes the ascending slot at its deadline (/bus/slot_descend), it computes h^G from /body/state
+and sends each limb's descending message on /limb_i/descending if that limb's gate sends; it
+acks the phase (/bus/ack_descend, read by the limbs and the bus) only if some limb got nothing.
 The step logic is flycns_bridge.agents.CoordinatorAgent; this file is wiring.
 """
 from __future__ import annotations
@@ -15,6 +16,7 @@ from flycns_bridge import codec, state_msgs
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import ALL_LIMBS, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
+    ASCEND_ACK_TOPIC,
     DESCEND_SLOT_TOPIC,
     SLOT_TOPIC,
     BusReporter,
@@ -41,7 +43,7 @@ class CoordinatorNode(Node):
         self.agent = policy.coordinator_agent()
         self.budgets = [ChannelBudget(cap) for _ in range(NUM_LIMBS)]
         qos = QosChooser(self)
-        self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR)
+        self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR, step_phase=BusSlot.PHASE_DESCEND)
         reject = self.bus.reject
         self.pub_down = []
         for i in range(NUM_LIMBS):
@@ -51,10 +53,12 @@ class CoordinatorNode(Node):
         subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"), reject)
         for topic in (SLOT_TOPIC, DESCEND_SLOT_TOPIC):
             subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
+        subscribe_flat(self, SlotAck, ASCEND_ACK_TOPIC, self.on_limb_ack, control_qos(), reject)
         self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None
         self.pending: dict[int, codec.Packet] = {}
+        self.silent: dict[int, int] = {}  # limb -> the last step it reported sending no packet
         self.slot: BusSlot | None = None
         self.coordinated: int | None = None  # the last step coordinated
         self.finished = False
@@ -69,8 +73,10 @@ class CoordinatorNode(Node):
             for guard, budget in zip(self.seq_guards, self.budgets):
                 guard.reset()
                 budget.reset()
-            self.body, self.pending, self.slot, self.coordinated = None, {}, None, None
-            when_matched(self, self.pub_down + [self.bus.pub],
+            self.body, self.pending, self.silent, self.slot, self.coordinated = None, {}, {}, None, None
+            # Its packets reach a limb and the bus; its acks the bus and the four limbs.
+            when_matched(self, [(p, 2) for p in self.pub_down]
+                         + [(self.bus.pub, 1), (self.bus.step_pub, 1 + NUM_LIMBS)],
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
             self.slot = slot
@@ -95,14 +101,22 @@ class CoordinatorNode(Node):
         self.pending[limb] = codec.decode(msg)
         self._try_coordinate()
 
+    def on_limb_ack(self, ack: SlotAck) -> None:
+        if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_LIMB:
+            self.silent[int(ack.limb)] = int(ack.step)
+            self._try_coordinate()
+
     def _try_coordinate(self) -> None:
         slot, body = self.slot, self.body
         if body is None or body.step == self.coordinated:
             return
         step = int(body.step)
         in_hand = [i for i, p in self.pending.items() if p.step == step]
-        if len(in_hand) == NUM_LIMBS:
-            fresh = {i: self.pending[i].payload for i in in_hand}  # every packet is here: no slot needed
+        silent = [i for i, s in self.silent.items() if s == step and i not in in_hand]
+        if len(in_hand) + len(silent) == NUM_LIMBS:
+            # Every limb has reported: no slot needed. A packet of an earlier step still pending
+            # came after its slot closed (realtime): used now.
+            fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
         elif slot is None or slot.step != step:
             return
         else:

@@ -1,9 +1,10 @@
 """Limb node: one Go1 leg's controller on the FlyCNS bus.
 
 Each control step: its state arrives (/limb_i/state) -> ascend (encoder, message, gate; the
-packet goes on /limb_i/ascending only if the gate sends, and an ack to the bus if it does not)
--> act as soon as this step's descending packet is in hand, or else when the bus closes the
-descending slot (/bus/slot_act) and says whether one was sent -> /limb_i/command.
+packet goes on /limb_i/ascending only if the gate sends, and an ack on /bus/ack_ascend if it
+does not) -> act as soon as this step's descending packet is in hand, or the coordinator's ack
+(/bus/ack_descend) says none was sent, or else (realtime) when the bus closes the descending
+slot at its deadline (/bus/slot_act) -> /limb_i/command.
 The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
 from flycns_bridge.node_common import (
     ACT_SLOT_TOPIC,
+    DESCEND_ACK_TOPIC,
     SLOT_TOPIC,
     BusReporter,
     FlatPublisher,
@@ -48,19 +50,21 @@ class LimbNode(Node):
         i = self.limb
         self.pub_up = FlatPublisher(self, BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
         self.pub_cmd = FlatPublisher(self, LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
-        self.bus = BusReporter(self, SlotAck.ROLE_LIMB, self.limb)
+        self.bus = BusReporter(self, SlotAck.ROLE_LIMB, self.limb, step_phase=BusSlot.PHASE_ASCEND)
         reject = self.bus.reject
         subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")), reject)
         subscribe_flat(self, BusPacket, limb_topic(i, "descending"), self.on_descending,
                        qos(limb_topic(i, "descending")), reject)
         for topic in (SLOT_TOPIC, ACT_SLOT_TOPIC):
             subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
+        subscribe_flat(self, SlotAck, DESCEND_ACK_TOPIC, self.on_coordinator_ack, control_qos(), reject)
         self.guard = codec.SequenceGuard()
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
         self.acted: int | None = None  # the step this limb has acted for
         self.pending_down: codec.Packet | None = None
         self.act_slot: BusSlot | None = None
+        self.down_report: SlotAck | None = None  # the coordinator's ack of a step it skipped some limb in
         self.finished = False
         self.get_logger().info(f"limb {i} ({LIMB_NAMES[i]}) ready, policy {policy.method} from {policy.folder}")
 
@@ -73,14 +77,20 @@ class LimbNode(Node):
             self.agent.reset(self.episode)
             self.budget.reset()
             self.guard.reset()
-            self.pending_down, self.act_slot = None, None
-            when_matched(self, [self.pub_up, self.pub_cmd, self.bus.pub],
+            self.pending_down, self.act_slot, self.down_report = None, None, None
+            # Its packets and silent-step acks reach the coordinator and the bus; commands the sim.
+            when_matched(self, [(self.pub_up, 2), (self.pub_cmd, 1), (self.bus.pub, 1), (self.bus.step_pub, 2)],
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
             self.act_slot = slot
             self._try_act()
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
+
+    def on_coordinator_ack(self, ack: SlotAck) -> None:
+        if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_COORDINATOR:
+            self.down_report = ack
+            self._try_act()
 
     # -- data ----------------------------------------------------------------------------------
     def on_state(self, msg: LimbState) -> None:
@@ -113,9 +123,13 @@ class LimbNode(Node):
     def _try_act(self) -> None:
         if self.step is None or self.acted == self.step:
             return
-        pending, slot = self.pending_down, self.act_slot
+        pending, slot, report = self.pending_down, self.act_slot, self.down_report
         if pending is not None and pending.step == self.step:
             packet = pending  # this step's packet is in hand: no slot can change what to do
+        elif report is not None and report.step == self.step and not report.sent_mask >> self.limb & 1:
+            # The coordinator says it sent this limb nothing this step. A packet still pending is
+            # one of an earlier step that came after its slot closed (realtime): used now.
+            packet = pending
         elif slot is None or slot.step != self.step:
             return
         else:
@@ -126,7 +140,7 @@ class LimbNode(Node):
             # a late one included, once the deadline has passed.
             packet = pending if seconds_to_deadline(self, slot.deadline) is not None else None
         self.agent.receive_descending(None if packet is None else packet.payload)
-        self.pending_down, self.act_slot, self.acted = None, None, self.step
+        self.pending_down, self.act_slot, self.down_report, self.acted = None, None, None, self.step
         action = self.agent.act()
         self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=self.step, limb=self.limb,
                                               action=action.astype(np.float32)))

@@ -2,6 +2,8 @@
 # /bus/slot_descend, /bus/slot_act), published by the bus node.
 # A receiver cannot tell "not sent" from "not yet arrived"; the bus closes each slot and
 # says which senders used it, as a TTCAN or FlexRay schedule does. Costs no logical bits.
+# In lockstep the receivers hear every sender's report (packet or SlotAck) themselves, so the
+# bus publishes only EPISODE_START, SENSE of step 0 and STOP; realtime adds the deadlines.
 
 uint8 PHASE_EPISODE_START=0  # everyone resets to `episode` and acks once ready
 uint8 PHASE_SENSE=1          # sim publishes the state of `step` (lockstep: step 0 only, then it
@@ -9,8 +11,8 @@ uint8 PHASE_SENSE=1          # sim publishes the state of `step` (lockstep: step
 uint8 PHASE_ASCEND=2         # never published: the phase a limb acks when it sent no packet
 uint8 PHASE_DESCEND=3        # ascending slot closed: the coordinator coordinates and descends
 uint8 PHASE_ACT=4            # descending slot closed: the limbs act
-                             # Lockstep publishes DESCEND and ACT only when some packet of the
-                             # slot was not sent: a receiver with all its packets goes on at once.
+                             # (realtime only: published at the close, deferred to the deadline
+                             # when every packet was sent, for a receiver that lost one)
 uint8 PHASE_STOP=5           # the run is over: nodes flush their records and exit
 
 std_msgs/Header header

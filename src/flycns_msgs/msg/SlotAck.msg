@@ -1,8 +1,11 @@
-# A node's report that it finished its part of a slot (/bus/ack). A zero-payload
-# acknowledgement: it stands in for the passage of time and counts no logical bits.
+# A node's report that it finished its part of a slot. A zero-payload acknowledgement: it
+# stands in for the passage of time and counts no logical bits.
 # A packet on the bus is its sender's report too, so limbs and coordinator ack a phase only
 # when the packets cannot say it: a limb that sent nothing, a coordinator that did not send to
-# every limb (refusals by the hard cap included).
+# every limb (refusals by the hard cap included). Each goes to whoever acts on it:
+#   /bus/ack          EPISODE_START (every node) and SENSE (the sim): read by the bus
+#   /bus/ack_ascend   ASCEND (a limb): read by the bus and the coordinator
+#   /bus/ack_descend  DESCEND (the coordinator): read by the bus and the limbs
 
 uint8 ROLE_SIM=0
 uint8 ROLE_LIMB=1

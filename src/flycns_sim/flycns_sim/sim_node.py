@@ -102,7 +102,7 @@ class SimNode(Node):
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
             self.have[:] = False
             self.actions[:] = 0.0
-            when_matched(self, self.pub_limb + [self.pub_body, self.bus.pub],
+            when_matched(self, [(p, 1) for p in self.pub_limb] + [(self.pub_body, 1), (self.bus.pub, 1)],
                          lambda: self.bus.ack(self.episode, 0, BusSlot.PHASE_EPISODE_START))
         elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
             if slot.step == 0:
