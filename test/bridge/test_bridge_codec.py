@@ -98,6 +98,9 @@ def test_sequence_guard_refuses_stale_duplicate_and_foreign_episode():
     fresh = codec.SequenceGuard()
     assert fresh.check(0, 95, current_step=100).reason is RejectReason.STALE_STEP
     assert fresh.check(0, 99, current_step=100) is None
+    lockstep = codec.SequenceGuard(late_steps=0)  # a packet is never late in lockstep
+    assert lockstep.check(0, 99, current_step=100).reason is RejectReason.STALE_STEP
+    assert lockstep.check(0, 100, current_step=100) is None
 
 
 def test_a_receiver_admits_each_good_packet_once_and_refuses_the_future():

@@ -7,7 +7,7 @@ rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scrip
 from flycns_msgs.msg import BusPacket, BusSlot, SlotAck  # noqa: E402
 
 from flycns_bridge import codec, wire  # noqa: E402
-from flycns_bridge.bus_node import BusNode  # noqa: E402
+from flycns_bridge.bus_node import BusNode, parse_episodes  # noqa: E402
 from flycns_bridge.bus_spec import NUM_LIMBS, Direction  # noqa: E402
 
 
@@ -88,3 +88,10 @@ def test_acks_of_another_bus_s_nodes_are_not_counted(bus):
     assert node.step == -1  # the sim of another graph did not open this bus's step
     _sense(node, 0)
     assert node.step == 0
+
+
+def test_episode_ids_are_ranges_or_lists_and_never_repeat():
+    assert parse_episodes("0-2,5") == [0, 1, 2, 5]
+    assert parse_episodes(3) == [3]
+    with pytest.raises(ValueError, match="repeat"):
+        parse_episodes("0-3,2")

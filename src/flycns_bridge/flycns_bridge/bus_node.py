@@ -34,6 +34,8 @@ from .metering import BusMeter, StepStats
 from .node_common import (
     ACK_TOPIC,
     ACK_TOPICS,
+    ASCEND_ACK_TOPIC,
+    DESCEND_ACK_TOPIC,
     SLOT_TOPIC,
     SLOT_TOPICS,
     STATS_TOPIC,
@@ -59,6 +61,8 @@ def parse_episodes(text: str) -> list[int]:
         out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
     if not out:
         raise ValueError(f"no episodes in {text!r}")
+    if len(set(out)) != len(out):  # nodes tell episodes apart by id (and a rerun would be identical)
+        raise ValueError(f"episode ids in {text!r} repeat")
     return out
 
 
@@ -86,9 +90,9 @@ class BusNode(Node):
         self.pub_slot = {topic: FlatPublisher(self, BusSlot, topic, control_qos()) for topic in SLOT_TOPICS}
         self.pub_stats = FlatPublisher(self, BusStats, STATS_TOPIC, 100)
         self._packet_codec = wire.codec(BusPacket)
-        for topic in ACK_TOPICS:
-            subscribe_flat(self, SlotAck, topic, self.on_ack, control_qos(),
-                           lambda why: self.get_logger().warning(why, throttle_duration_sec=1.0))
+        self.ack_subs = {topic: subscribe_flat(self, SlotAck, topic, self.on_ack, control_qos(),
+                                               lambda why: self.get_logger().warning(why, throttle_duration_sec=1.0))
+                         for topic in ACK_TOPICS}
         self.watch = []
         for d in Direction:
             for i in range(NUM_LIMBS):
@@ -147,9 +151,10 @@ class BusNode(Node):
 
     def on_timer(self) -> None:
         handshaking = not self.started >= self.expected
-        # The bus that comes second gives way. Discovery is not ordered: this bus may hear
-        # another graph's nodes before that graph's bus, so it keeps looking until its own
-        # nodes have answered, which takes them longer than discovery.
+        # A bus that finds another one before its own nodes have answered gives way (two that
+        # start together both do). Discovery is not ordered: this bus may hear another graph's
+        # nodes before that graph's bus, so it keeps looking until its own nodes have answered,
+        # which takes them longer than discovery.
         if handshaking and self.episode_index == 0 and self.count_publishers(SLOT_TOPIC) > 1:
             domain = os.environ.get("ROS_DOMAIN_ID", "0")
             self.get_logger().error(f"another bus publishes {SLOT_TOPIC} on ROS_DOMAIN_ID={domain}: two graphs "
@@ -158,8 +163,8 @@ class BusNode(Node):
             self.finished = True
             return
         if self.episode is None:
-            # Discovery: start once every node listens to the slots and talks on the acks.
-            if self._all_listening() and self.count_publishers(ACK_TOPIC) >= len(self.expected):
+            # Discovery: start once every node listens to the slots and this bus hears them all.
+            if self._all_listening() and self._hearing():
                 self._start_episode()
             return
         if handshaking:
@@ -183,6 +188,15 @@ class BusNode(Node):
                   slot_topic(BusSlot.PHASE_DESCEND): (1 if modular else 0) + recorder,
                   slot_topic(BusSlot.PHASE_ACT): (NUM_LIMBS if modular else 0) + recorder}
         return all(self.pub_slot[t].get_subscription_count() >= n for t, n in wanted.items())
+
+    def _hearing(self) -> bool:
+        """This bus has matched every writer it meters or counts on: each node's acks and, in a
+        modular graph, the eight packet topics and the limbs' and coordinator's step acks."""
+        wanted = [(self.ack_subs[ACK_TOPIC], len(self.expected))]
+        if self.architecture == "modular":
+            wanted += [(sub, 1) for sub in self.watch]
+            wanted += [(self.ack_subs[ASCEND_ACK_TOPIC], NUM_LIMBS), (self.ack_subs[DESCEND_ACK_TOPIC], 1)]
+        return all(sub.get_publisher_count() >= n for sub, n in wanted)
 
     def _missing(self) -> list[str]:
         if not self.started >= self.expected:

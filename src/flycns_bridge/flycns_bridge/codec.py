@@ -153,11 +153,13 @@ class SequenceGuard:
 
     A receiver expects at most one packet per (episode, step) on its topic; anything at or
     before the last accepted step of the same episode is stale or a duplicate, and so is a
-    packet more than one step behind the receiver's current step (one step late is a late
-    packet of realtime timing, which the receiver still uses).
+    packet more than `late_steps` behind the receiver's current step. Realtime timing allows
+    one (a packet that missed its slot is used next step); in lockstep a packet is never late,
+    so an older one can only be foreign.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, late_steps: int = 1) -> None:
+        self.late_steps = late_steps
         self._last: tuple[int, int] | None = None
 
     def check(self, episode: int, step: int, current_episode: int | None = None,
@@ -166,7 +168,7 @@ class SequenceGuard:
             return Rejection(
                 RejectReason.WRONG_EPISODE, f"episode {episode} while running {current_episode}"
             )
-        if current_step is not None and step < current_step - 1:
+        if current_step is not None and step < current_step - self.late_steps:
             return Rejection(RejectReason.STALE_STEP, f"step {step} while at step {current_step}")
         if self._last is not None and self._last[0] == episode:
             if step == self._last[1]:

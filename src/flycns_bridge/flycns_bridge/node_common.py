@@ -16,9 +16,9 @@ from . import wire
 
 # Slots reach only the nodes that act on them: every delivery costs a wake-up of a process.
 SLOT_TOPIC = "/bus/slot"  # EPISODE_START, STOP: every node
-SENSE_SLOT_TOPIC = "/bus/slot_sense"  # SENSE (a step opens): the sim
-DESCEND_SLOT_TOPIC = "/bus/slot_descend"  # DESCEND (ascending slot closed): the coordinator
-ACT_SLOT_TOPIC = "/bus/slot_act"  # ACT (descending slot closed): the limbs
+SENSE_SLOT_TOPIC = "/bus/slot_sense"  # SENSE (a step opens; lockstep: step 0 only): the sim
+DESCEND_SLOT_TOPIC = "/bus/slot_descend"  # DESCEND (realtime: ascending slot closed): the coordinator
+ACT_SLOT_TOPIC = "/bus/slot_act"  # ACT (realtime: descending slot closed): the limbs
 SLOT_TOPICS = (SLOT_TOPIC, SENSE_SLOT_TOPIC, DESCEND_SLOT_TOPIC, ACT_SLOT_TOPIC)
 # BusSlot.PHASE_SENSE, PHASE_DESCEND, PHASE_ACT
 _PHASE_TOPIC = {1: SENSE_SLOT_TOPIC, 3: DESCEND_SLOT_TOPIC, 4: ACT_SLOT_TOPIC}
@@ -132,8 +132,9 @@ def subscribe_flat(node: Node, msg_type: Any, topic: str, callback: Callable[[An
 
 
 class BusReporter:
-    """A node's link to one bus: which bus's slots it follows, and its voice on /bus/ack (its acks,
-    with the bad packets it refused since the last one; the bus counts bad packets itself too).
+    """A node's link to one bus: which bus's slots it follows, and its acks (on /bus/ack, and on
+    the topic of the phase it reports every step), with the bad packets it refused since the
+    last one (the bus counts bad packets itself too).
 
     A node follows the bus whose EPISODE_START it heard first, for its whole life (it exits at
     that bus's STOP). Another bus on the same domain, a second graph started by mistake, can
@@ -178,37 +179,14 @@ class BusReporter:
                            step=int(step), phase=phase, sent_mask=sent_mask, refused_mask=refused_mask,
                            rejected=self.rejected, episode_over=episode_over)
         self.rejected = 0
-        (self.pub if ack_topic(phase) == ACK_TOPIC else self.step_pub).publish(msg)
+        pub = self.pub if ack_topic(phase) == ACK_TOPIC else self.step_pub
+        if pub.pub.topic_name != ack_topic(phase):
+            raise ValueError(f"this node reports phase {phase} on no topic of its own")
+        pub.publish(msg)
 
 
 def stamp(node: Node, header) -> None:
     header.stamp.sec, header.stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
-
-
-def seconds_to_deadline(node: Node, deadline) -> float | None:
-    """Seconds left until a slot's deadline (negative once past); None for lockstep (no deadline)."""
-    ns = deadline.sec * 1_000_000_000 + deadline.nanosec
-    if ns == 0:
-        return None
-    return (ns - node.get_clock().now().nanoseconds) / 1e9
-
-
-def awaiting_announced(node: Node, slot, missing: bool, retry: Callable[[], None]) -> bool:
-    """True while packets the slot announced as sent are still missing and may yet arrive.
-
-    Lockstep (no deadline) waits however long it takes; realtime waits until the slot's
-    deadline, and `retry` runs once it passes so the receiver goes on with what it has.
-    """
-    left = seconds_to_deadline(node, slot.deadline)
-    if not missing or (left is not None and left <= 0):
-        return False
-    if left is not None:
-        def fire() -> None:
-            node.destroy_timer(timer)
-            retry()
-
-        timer = node.create_timer(left + 1e-4, fire)
-    return True
 
 
 def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], None], period: float = 0.05) -> None:
@@ -224,13 +202,18 @@ def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], Non
     timer = node.create_timer(period, retry)
 
 
-def when_matched(node: Node, readers: list[tuple[Any, int]], callback: Callable[[], None]) -> None:
-    """Call `callback` once each publisher has at least its number of matched subscriptions.
+def when_matched(node: Node, readers: list[tuple[Any, int]], callback: Callable[[], None],
+                 sources: list[tuple[Any, int]] = ()) -> None:
+    """Call `callback` once each publisher has at least its number of matched subscriptions and
+    each subscription in `sources` at least its number of matched publishers.
 
     Reliable but volatile topics drop what is published before a reader matches, so a node
-    reports itself ready only when every reader that acts on it can hear it.
+    reports itself ready only when every reader that acts on it can hear it. Counts are lower
+    bounds (anyone may listen in), so the node also waits until it hears its own sources: an
+    extra reader cannot then stand in for the one that matters.
     """
-    when_ready(node, lambda: all(pub.get_subscription_count() >= n for pub, n in readers), callback)
+    when_ready(node, lambda: all(pub.get_subscription_count() >= n for pub, n in readers)
+               and all(sub.get_publisher_count() >= n for sub, n in sources), callback)
 
 
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:

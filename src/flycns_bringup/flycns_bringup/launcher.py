@@ -138,7 +138,7 @@ def node_specs(cfg: GraphConfig) -> list[tuple[str, str, dict[str, object]]]:
                         "trace_path": str(cfg.out / "sim_trace.npz")}),
     ]
     if policy.modular:
-        cap = {"hard_cap_bits_per_step": cfg.hard_cap_bits}
+        cap = {"hard_cap_bits_per_step": cfg.hard_cap_bits, "timing": cfg.timing, "recorder": cfg.record is not None}
         specs += [(f"limb_{i}", "limb", {**common, **cap, "limb": i, "policy_dir": str(policy.folder)})
                   for i in range(NUM_LIMBS)]
         specs.append(("coordinator", "coordinator", {**common, **cap, "policy_dir": str(policy.folder)}))

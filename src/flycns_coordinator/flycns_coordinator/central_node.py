@@ -52,6 +52,8 @@ class CentralNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
+            if slot.episode == self.episode:
+                return  # the bus repeats it for a node that joined late; this one has started
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             self.limbs, self.body = {}, None

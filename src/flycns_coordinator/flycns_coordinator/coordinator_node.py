@@ -22,11 +22,9 @@ from flycns_bridge.node_common import (
     BusReporter,
     FlatPublisher,
     QosChooser,
-    awaiting_announced,
     control_qos,
     limb_topic,
     param,
-    seconds_to_deadline,
     spin,
     subscribe_flat,
     when_matched,
@@ -42,24 +40,34 @@ class CoordinatorNode(Node):
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
         self.agent = policy.coordinator_agent()
         self.budgets = [ChannelBudget(cap) for _ in range(NUM_LIMBS)]
+        self.observed = bool(param(self, "recorder", False, "a recorder also reads the bus topics"))
+        realtime = param(self, "timing", "lockstep", "lockstep | realtime (late packets are used next step)")
         qos = QosChooser(self)
         self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR, step_phase=BusSlot.PHASE_DESCEND)
         reject = self.bus.reject
         self.pub_down = []
+        self.sources = []  # what it hears from: the four limbs' packets and acks, the sim
         for i in range(NUM_LIMBS):
             up, down = limb_topic(i, "ascending"), limb_topic(i, "descending")
             self.pub_down.append(FlatPublisher(self, BusPacket, down, qos(down)))
-            subscribe_flat(self, BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up), reject)
-        subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"), reject)
+            self.sources.append((subscribe_flat(self, BusPacket, up, lambda m, i=i: self.on_ascending(i, m), qos(up),
+                                                reject), 1))
+        self.sources.append((subscribe_flat(self, BodyState, "/body/state", self.on_body, qos("/body/state"),
+                                            reject), 1))
+        self.sources.append((subscribe_flat(self, SlotAck, ASCEND_ACK_TOPIC, self.on_limb_ack, control_qos(),
+                                            reject), NUM_LIMBS))
         for topic in (SLOT_TOPIC, DESCEND_SLOT_TOPIC):
             subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
-        subscribe_flat(self, SlotAck, ASCEND_ACK_TOPIC, self.on_limb_ack, control_qos(), reject)
-        self.seq_guards = [codec.SequenceGuard() for _ in range(NUM_LIMBS)]
+        self.seq_guards = [codec.SequenceGuard(late_steps=1 if realtime == "realtime" else 0)
+                           for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None
-        self.pending: dict[int, codec.Packet] = {}
-        self.silent: dict[int, int] = {}  # limb -> the last step it reported sending no packet
-        self.slot: BusSlot | None = None
+        # Per (limb, step): ascending packets, and the limbs' reports that they sent none; steps
+        # whose ascending slot has closed (realtime). Keyed by step because in realtime a limb
+        # may report the next step before this node is done with the current one.
+        self.packets: dict[tuple[int, int], codec.Packet] = {}
+        self.silent: set[tuple[int, int]] = set()
+        self.closed: set[int] = set()
         self.coordinated: int | None = None  # the last step coordinated
         self.finished = False
         self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
@@ -68,18 +76,23 @@ class CoordinatorNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
+            if slot.episode == self.episode:
+                return  # the bus repeats it for a node that joined late; this one has started
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             for guard, budget in zip(self.seq_guards, self.budgets):
                 guard.reset()
                 budget.reset()
-            self.body, self.pending, self.silent, self.slot, self.coordinated = None, {}, {}, None, None
-            # Its packets reach a limb and the bus; its acks the bus and the four limbs.
-            when_matched(self, [(p, 2) for p in self.pub_down]
-                         + [(self.bus.pub, 1), (self.bus.step_pub, 1 + NUM_LIMBS)],
-                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
+            self.body, self.packets, self.silent, self.closed, self.coordinated = None, {}, set(), set(), None
+            # Its packets reach a limb and the bus, its acks the bus and the four limbs (and each
+            # a recorder); and it hears all its sources.
+            extra = int(self.observed)
+            when_matched(self, [(p, 2 + extra) for p in self.pub_down]
+                         + [(self.bus.pub, 1), (self.bus.step_pub, 1 + NUM_LIMBS + extra)],
+                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
+                         sources=self.sources)
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
-            self.slot = slot
+            self.closed.add(int(slot.step))
             self._try_coordinate()
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
@@ -98,40 +111,34 @@ class CoordinatorNode(Node):
         if rejection is not None:
             self.bus.reject(f"ascending packet on limb {limb} refused: {rejection}")
             return
-        self.pending[limb] = codec.decode(msg)
+        packet = codec.decode(msg)
+        self.packets[(limb, packet.step)] = packet
         self._try_coordinate()
 
     def on_limb_ack(self, ack: SlotAck) -> None:
         if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_LIMB:
-            self.silent[int(ack.limb)] = int(ack.step)
+            self.silent.add((int(ack.limb), int(ack.step)))
             self._try_coordinate()
 
     def _try_coordinate(self) -> None:
-        slot, body = self.slot, self.body
+        body = self.body
         if body is None or body.step == self.coordinated:
             return
         step = int(body.step)
-        in_hand = [i for i, p in self.pending.items() if p.step == step]
-        silent = [i for i, s in self.silent.items() if s == step and i not in in_hand]
-        if len(in_hand) + len(silent) == NUM_LIMBS:
-            # Every limb has reported: no slot needed. A packet of an earlier step still pending
-            # came after its slot closed (realtime): used now.
-            fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
-        elif slot is None or slot.step != step:
-            return
-        else:
-            expected = [i for i in range(NUM_LIMBS) if slot.sent_mask >> i & 1]
-            missing = [i for i in expected if i not in in_hand]
-            if awaiting_announced(self, slot, bool(missing), self._try_coordinate):
-                return  # the slot says they were sent: they are on their way
-            if seconds_to_deadline(self, slot.deadline) is None:
-                # Lockstep: exactly the packets the bus saw sent in this slot.
-                fresh = {i: self.pending[i].payload for i in expected}
-            else:
-                # Realtime: whatever arrived by the deadline; a late packet is used now.
-                fresh = {i: p.payload for i, p in self.pending.items() if p.step <= step}
-        self.pending = {i: p for i, p in self.pending.items() if p.step > step}
-        self.slot, self.coordinated = None, step
+        reported = [i for i in range(NUM_LIMBS) if (i, step) in self.packets or (i, step) in self.silent]
+        if len(reported) < NUM_LIMBS and step not in self.closed:
+            return  # a report may still come: wait for it or (realtime) the slot's deadline
+        fresh = {}
+        for i in range(NUM_LIMBS):
+            # This step's packet, or else one of an earlier step that came after this node had
+            # coordinated (realtime, a deadline miss), used now as a real bus would.
+            steps = [s for (limb, s) in self.packets if limb == i and s <= step]
+            if steps:
+                fresh[i] = self.packets[(i, max(steps))].payload
+        self.packets = {k: p for k, p in self.packets.items() if k[1] > step}
+        self.silent = {k for k in self.silent if k[1] > step}
+        self.closed = {s for s in self.closed if s > step}
+        self.coordinated = step
         self.agent.receive_ascending(fresh)
         msgs, send, _ = self.agent.coordinate(state_msgs.global_obs(body), step)
         sent = refused = 0

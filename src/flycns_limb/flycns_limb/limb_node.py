@@ -23,11 +23,9 @@ from flycns_bridge.node_common import (
     BusReporter,
     FlatPublisher,
     QosChooser,
-    awaiting_announced,
     control_qos,
     limb_topic,
     param,
-    seconds_to_deadline,
     spin,
     subscribe_flat,
     when_matched,
@@ -46,25 +44,33 @@ class LimbNode(Node):
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
         self.agent = policy.limb_agent(self.limb)
         self.budget = ChannelBudget(cap)
+        self.observed = bool(param(self, "recorder", False, "a recorder also reads the bus topics"))
+        realtime = param(self, "timing", "lockstep", "lockstep | realtime (late packets are used next step)")
         qos = QosChooser(self)
         i = self.limb
         self.pub_up = FlatPublisher(self, BusPacket, limb_topic(i, "ascending"), qos(limb_topic(i, "ascending")))
         self.pub_cmd = FlatPublisher(self, LimbCommand, limb_topic(i, "command"), qos(limb_topic(i, "command")))
         self.bus = BusReporter(self, SlotAck.ROLE_LIMB, self.limb, step_phase=BusSlot.PHASE_ASCEND)
         reject = self.bus.reject
-        subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")), reject)
-        subscribe_flat(self, BusPacket, limb_topic(i, "descending"), self.on_descending,
-                       qos(limb_topic(i, "descending")), reject)
+        # What this limb hears from: the sim, the coordinator's packets and its acks.
+        self.sources = [
+            subscribe_flat(self, LimbState, limb_topic(i, "state"), self.on_state, qos(limb_topic(i, "state")), reject),
+            subscribe_flat(self, BusPacket, limb_topic(i, "descending"), self.on_descending,
+                           qos(limb_topic(i, "descending")), reject),
+            subscribe_flat(self, SlotAck, DESCEND_ACK_TOPIC, self.on_coordinator_ack, control_qos(), reject),
+        ]
         for topic in (SLOT_TOPIC, ACT_SLOT_TOPIC):
             subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
-        subscribe_flat(self, SlotAck, DESCEND_ACK_TOPIC, self.on_coordinator_ack, control_qos(), reject)
-        self.guard = codec.SequenceGuard()
+        self.guard = codec.SequenceGuard(late_steps=1 if realtime == "realtime" else 0)
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
         self.acted: int | None = None  # the step this limb has acted for
-        self.pending_down: codec.Packet | None = None
-        self.act_slot: BusSlot | None = None
-        self.down_report: SlotAck | None = None  # the coordinator's ack of a step it skipped some limb in
+        # Per step: descending packets, the coordinator's sent masks (it acks only steps in which
+        # it skipped a limb), and steps whose descending slot has closed (realtime). In realtime
+        # this limb may still be a step behind when the next step's reports come.
+        self.down_packets: dict[int, codec.Packet] = {}
+        self.down_masks: dict[int, int] = {}
+        self.closed: set[int] = set()
         self.finished = False
         self.get_logger().info(f"limb {i} ({LIMB_NAMES[i]}) ready, policy {policy.method} from {policy.folder}")
 
@@ -73,23 +79,29 @@ class LimbNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
+            if slot.episode == self.episode:
+                return  # the bus repeats it for a node that joined late; this one has started
             self.episode, self.step, self.acted = int(slot.episode), None, None
             self.agent.reset(self.episode)
             self.budget.reset()
             self.guard.reset()
-            self.pending_down, self.act_slot, self.down_report = None, None, None
-            # Its packets and silent-step acks reach the coordinator and the bus; commands the sim.
-            when_matched(self, [(self.pub_up, 2), (self.pub_cmd, 1), (self.bus.pub, 1), (self.bus.step_pub, 2)],
-                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
+            self.down_packets, self.down_masks, self.closed = {}, {}, set()
+            # Its packets and silent-step acks reach the coordinator and the bus (and a recorder),
+            # its commands the sim; and it hears its three sources.
+            readers = 2 + int(self.observed)
+            when_matched(self, [(self.pub_up, readers), (self.pub_cmd, 1), (self.bus.pub, 1),
+                                (self.bus.step_pub, readers)],
+                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
+                         sources=[(sub, 1) for sub in self.sources])
         elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
-            self.act_slot = slot
+            self.closed.add(int(slot.step))
             self._try_act()
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
 
     def on_coordinator_ack(self, ack: SlotAck) -> None:
         if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_COORDINATOR:
-            self.down_report = ack
+            self.down_masks[int(ack.step)] = int(ack.sent_mask)
             self._try_act()
 
     # -- data ----------------------------------------------------------------------------------
@@ -117,32 +129,31 @@ class LimbNode(Node):
         if rejection is not None:
             self.bus.reject(f"descending packet refused: {rejection}")
             return
-        self.pending_down = codec.decode(msg)
+        packet = codec.decode(msg)
+        self.down_packets[packet.step] = packet
         self._try_act()
 
     def _try_act(self) -> None:
-        if self.step is None or self.acted == self.step:
+        step = self.step
+        if step is None or self.acted == step:
             return
-        pending, slot, report = self.pending_down, self.act_slot, self.down_report
-        if pending is not None and pending.step == self.step:
-            packet = pending  # this step's packet is in hand: no slot can change what to do
-        elif report is not None and report.step == self.step and not report.sent_mask >> self.limb & 1:
-            # The coordinator says it sent this limb nothing this step. A packet still pending is
-            # one of an earlier step that came after its slot closed (realtime): used now.
-            packet = pending
-        elif slot is None or slot.step != self.step:
-            return
-        else:
-            expected = bool(slot.sent_mask >> self.limb & 1)
-            if awaiting_announced(self, slot, expected, self._try_act):
-                return  # the slot says it was sent: it is on its way
-            # Lockstep: the slot says none was sent. Realtime: the newest packet that arrived,
-            # a late one included, once the deadline has passed.
-            packet = pending if seconds_to_deadline(self, slot.deadline) is not None else None
+        packet = self.down_packets.get(step)
+        if packet is None:
+            told_none = step in self.down_masks and not self.down_masks[step] >> self.limb & 1
+            if not told_none and step not in self.closed:
+                return  # a packet may still come: wait for it, the coordinator's ack or (realtime) the slot
+            # None for this step. A packet of an earlier step that came after it had acted
+            # (realtime, a deadline miss) is used now, as a real bus would.
+            late = [s for s in self.down_packets if s < step]
+            packet = self.down_packets[max(late)] if late else None
         self.agent.receive_descending(None if packet is None else packet.payload)
-        self.pending_down, self.act_slot, self.down_report, self.acted = None, None, None, self.step
+        self.acted = step
+        for book in (self.down_packets, self.down_masks):
+            for s in [s for s in book if s <= step]:
+                del book[s]
+        self.closed = {s for s in self.closed if s > step}
         action = self.agent.act()
-        self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=self.step, limb=self.limb,
+        self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=step, limb=self.limb,
                                               action=action.astype(np.float32)))
 
 

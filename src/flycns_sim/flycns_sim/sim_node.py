@@ -69,9 +69,9 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self.bus = BusReporter(self, SlotAck.ROLE_SIM)
         reject = self.bus.reject
-        for i in range(NUM_LIMBS):
+        self.sources = [  # the four limbs' commands (the central node's in the Central baseline)
             subscribe_flat(self, LimbCommand, limb_topic(i, "command"), lambda m, i=i: self.on_command(i, m),
-                           qos(limb_topic(i, "command")), reject)
+                           qos(limb_topic(i, "command")), reject) for i in range(NUM_LIMBS)]
         for topic in (SLOT_TOPIC, SENSE_SLOT_TOPIC):
             subscribe_flat(self, BusSlot, topic, self.on_slot, control_qos(), reject)
         self.create_subscription(Twist, "/cmd_vel", self.on_cmd_vel, 10)
@@ -98,12 +98,15 @@ class SimNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
+            if slot.episode == self.episode:
+                return  # the bus repeats it for a node that joined late; this one has started
             self.episode, self.t = int(slot.episode), 0
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
             self.have[:] = False
             self.actions[:] = 0.0
             when_matched(self, [(p, 1) for p in self.pub_limb] + [(self.pub_body, 1), (self.bus.pub, 1)],
-                         lambda: self.bus.ack(self.episode, 0, BusSlot.PHASE_EPISODE_START))
+                         lambda: self.bus.ack(self.episode, 0, BusSlot.PHASE_EPISODE_START),
+                         sources=[(sub, 1) for sub in self.sources])
         elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
             if slot.step == 0:
                 self._publish_state()
