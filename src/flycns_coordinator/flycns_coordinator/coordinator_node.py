@@ -30,6 +30,7 @@ from flycns_bridge.node_common import (
     when_matched,
 )
 from flycns_bridge.policy import load_policy
+from flycns_bridge.reports import ReportBook
 
 
 class CoordinatorNode(Node):
@@ -62,12 +63,7 @@ class CoordinatorNode(Node):
                            for _ in range(NUM_LIMBS)]
         self.episode: int | None = None
         self.body: BodyState | None = None
-        # Per (limb, step): ascending packets, and the limbs' reports that they sent none; steps
-        # whose ascending slot has closed (realtime). Keyed by step because in realtime a limb
-        # may report the next step before this node is done with the current one.
-        self.packets: dict[tuple[int, int], codec.Packet] = {}
-        self.silent: set[tuple[int, int]] = set()
-        self.closed: set[int] = set()
+        self.up = ReportBook(range(NUM_LIMBS))  # the four limbs' ascending reports
         self.coordinated: int | None = None  # the last step coordinated
         self.finished = False
         self.get_logger().info(f"coordinator ready, policy {policy.method} from {policy.folder}")
@@ -83,7 +79,8 @@ class CoordinatorNode(Node):
             for guard, budget in zip(self.seq_guards, self.budgets):
                 guard.reset()
                 budget.reset()
-            self.body, self.packets, self.silent, self.closed, self.coordinated = None, {}, set(), set(), None
+            self.body, self.coordinated = None, None
+            self.up.reset()
             # Its packets reach a limb and the bus, its acks the bus and the four limbs (and each
             # a recorder); and it hears all its sources.
             extra = int(self.observed)
@@ -92,7 +89,7 @@ class CoordinatorNode(Node):
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
                          sources=self.sources)
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
-            self.closed.add(int(slot.step))
+            self.up.slot_closed(int(slot.step))
             self._try_coordinate()
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
@@ -112,32 +109,20 @@ class CoordinatorNode(Node):
             self.bus.reject(f"ascending packet on limb {limb} refused: {rejection}")
             return
         packet = codec.decode(msg)
-        self.packets[(limb, packet.step)] = packet
+        self.up.packet(limb, packet.step, packet)
         self._try_coordinate()
 
     def on_limb_ack(self, ack: SlotAck) -> None:
         if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_LIMB:
-            self.silent.add((int(ack.limb), int(ack.step)))
+            self.up.silent(int(ack.limb), int(ack.step))
             self._try_coordinate()
 
     def _try_coordinate(self) -> None:
         body = self.body
-        if body is None or body.step == self.coordinated:
+        if body is None or body.step == self.coordinated or not self.up.ready(int(body.step)):
             return
         step = int(body.step)
-        reported = [i for i in range(NUM_LIMBS) if (i, step) in self.packets or (i, step) in self.silent]
-        if len(reported) < NUM_LIMBS and step not in self.closed:
-            return  # a report may still come: wait for it or (realtime) the slot's deadline
-        fresh = {}
-        for i in range(NUM_LIMBS):
-            # This step's packet, or else one of an earlier step that came after this node had
-            # coordinated (realtime, a deadline miss), used now as a real bus would.
-            steps = [s for (limb, s) in self.packets if limb == i and s <= step]
-            if steps:
-                fresh[i] = self.packets[(i, max(steps))].payload
-        self.packets = {k: p for k, p in self.packets.items() if k[1] > step}
-        self.silent = {k for k in self.silent if k[1] > step}
-        self.closed = {s for s in self.closed if s > step}
+        fresh = {limb: packet.payload for limb, packet in self.up.take(step).items()}
         self.coordinated = step
         self.agent.receive_ascending(fresh)
         msgs, send, _ = self.agent.coordinate(state_msgs.global_obs(body), step)

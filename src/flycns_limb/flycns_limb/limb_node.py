@@ -31,6 +31,7 @@ from flycns_bridge.node_common import (
     when_matched,
 )
 from flycns_bridge.policy import load_policy
+from flycns_bridge.reports import ReportBook
 
 
 class LimbNode(Node):
@@ -65,12 +66,8 @@ class LimbNode(Node):
         self.episode: int | None = None
         self.step: int | None = None  # the step this limb has ascended for
         self.acted: int | None = None  # the step this limb has acted for
-        # Per step: descending packets, the coordinator's sent masks (it acks only steps in which
-        # it skipped a limb), and steps whose descending slot has closed (realtime). In realtime
-        # this limb may still be a step behind when the next step's reports come.
-        self.down_packets: dict[int, codec.Packet] = {}
-        self.down_masks: dict[int, int] = {}
-        self.closed: set[int] = set()
+        # The coordinator's report on this limb's channel: its packet, or its ack that none came.
+        self.down = ReportBook([self.limb])
         self.finished = False
         self.get_logger().info(f"limb {i} ({LIMB_NAMES[i]}) ready, policy {policy.method} from {policy.folder}")
 
@@ -85,7 +82,7 @@ class LimbNode(Node):
             self.agent.reset(self.episode)
             self.budget.reset()
             self.guard.reset()
-            self.down_packets, self.down_masks, self.closed = {}, {}, set()
+            self.down.reset()
             # Its packets and silent-step acks reach the coordinator and the bus (and a recorder),
             # its commands the sim; and it hears its three sources.
             readers = 2 + int(self.observed)
@@ -94,15 +91,16 @@ class LimbNode(Node):
                          lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
                          sources=[(sub, 1) for sub in self.sources])
         elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
-            self.closed.add(int(slot.step))
+            self.down.slot_closed(int(slot.step))
             self._try_act()
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
 
     def on_coordinator_ack(self, ack: SlotAck) -> None:
         if self.bus.same_bus(ack) and ack.episode == self.episode and ack.role == SlotAck.ROLE_COORDINATOR:
-            self.down_masks[int(ack.step)] = int(ack.sent_mask)
-            self._try_act()
+            if not ack.sent_mask >> self.limb & 1:
+                self.down.silent(self.limb, int(ack.step))
+                self._try_act()
 
     # -- data ----------------------------------------------------------------------------------
     def on_state(self, msg: LimbState) -> None:
@@ -130,28 +128,16 @@ class LimbNode(Node):
             self.bus.reject(f"descending packet refused: {rejection}")
             return
         packet = codec.decode(msg)
-        self.down_packets[packet.step] = packet
+        self.down.packet(self.limb, packet.step, packet)
         self._try_act()
 
     def _try_act(self) -> None:
         step = self.step
-        if step is None or self.acted == step:
+        if step is None or self.acted == step or not self.down.ready(step):
             return
-        packet = self.down_packets.get(step)
-        if packet is None:
-            told_none = step in self.down_masks and not self.down_masks[step] >> self.limb & 1
-            if not told_none and step not in self.closed:
-                return  # a packet may still come: wait for it, the coordinator's ack or (realtime) the slot
-            # None for this step. A packet of an earlier step that came after it had acted
-            # (realtime, a deadline miss) is used now, as a real bus would.
-            late = [s for s in self.down_packets if s < step]
-            packet = self.down_packets[max(late)] if late else None
+        packet = self.down.take(step).get(self.limb)
         self.agent.receive_descending(None if packet is None else packet.payload)
         self.acted = step
-        for book in (self.down_packets, self.down_masks):
-            for s in [s for s in book if s <= step]:
-                del book[s]
-        self.closed = {s for s in self.closed if s > step}
         action = self.agent.act()
         self.pub_cmd.publish(self.pub_cmd.new(episode=self.episode, step=step, limb=self.limb,
                                               action=action.astype(np.float32)))
