@@ -53,3 +53,19 @@ def test_graph_reproduces_the_in_process_evaluator(tmp_path, name, mode, record)
         assert report["bits_per_step"] == pytest.approx(stats["bits"].sum() / STEPS)
         assert report["bits_up_per_step"] == pytest.approx(ref.trajectory["info_bits_up"][0].mean())
         assert report["bits_down_per_step"] == pytest.approx(ref.trajectory["info_bits_down"][0].mean())
+
+
+def test_every_node_starts_each_episode_afresh(tmp_path):
+    """Two episodes back to back, gated: each reproduces its own in-process reset."""
+    policy, steps = policy_dir("flycns_b025"), 300
+    ref = evaluate(PolicyController(load_policy(policy)), "official", num_resets=2, steps=steps, noise=True, seed=0)
+    summary = run(GraphConfig(policy=policy, out=tmp_path / "run", commands="official", steps=steps, episodes="0-1",
+                              timeout=300))
+    trace = np.load(tmp_path / "run" / "sim_trace.npz")
+    stats = np.load(tmp_path / "run" / "bus_stats.npz")
+    assert summary["episodes"] == [0, 1] and summary["steps"] == 2 * steps
+    for episode in (0, 1):
+        np.testing.assert_allclose(trace[f"episode_{episode}/action"], ref.trajectory["action"][episode],
+                                   atol=1e-5, rtol=0)
+        mine = stats["episode"] == episode
+        np.testing.assert_array_equal(stats["sent_mask"][mine, 0], ref.trajectory["info_mask_up"][episode])
