@@ -216,6 +216,9 @@ def when_matched(node: Node, readers: list[tuple[Any, int]], callback: Callable[
                and all(sub.get_publisher_count() >= n for sub, n in sources), callback)
 
 
+FINISH_POLL_S = 0.05
+
+
 def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Run a node with the events executor until it asks to stop or is interrupted.
 
@@ -231,12 +234,23 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
             print(f"[flycns] cannot start: {exc}", file=sys.stderr)
             return 2
         from rclpy.experimental import EventsExecutor
+        from rclpy.task import Future
 
         executor = EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "finished", False):
-            executor.spin_once(timeout_sec=0.1)
-        return int(getattr(node, "exit_code", 0))
+        # The executor's own loop runs the callbacks; a Python loop around spin_once costs a few
+        # per cent of a node's CPU in its checks. A slow timer watches for the node to finish.
+        done = Future()
+
+        def watch() -> None:
+            if getattr(node, "finished", False) and not done.done():
+                done.set_result(None)
+                executor.wake()
+
+        node.create_timer(FINISH_POLL_S, watch)
+        while rclpy.ok() and not done.done():
+            executor.spin_until_future_complete(done, 1.0)
+        return int(getattr(node, "exit_code", 0)) if done.done() else 130
     except KeyboardInterrupt:
         return 130
     finally:
