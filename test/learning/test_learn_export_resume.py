@@ -118,3 +118,25 @@ def test_resume_from_a_missing_checkpoint_names_it(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint to resume from"):
         adopt_checkpoint(tmp_path / "out", tmp_path / "nowhere.pt")
     assert not (tmp_path / "out" / "checkpoint.pt").exists()
+
+
+def test_ctrl_c_during_training_stops_at_the_iteration_boundary_with_a_checkpoint(tmp_path):
+    import os
+    import signal
+
+    class InterruptedEnv(FakeEnv):
+        calls = 0
+
+        def step(self, action):
+            InterruptedEnv.calls += 1
+            if InterruptedEnv.calls == 8:  # inside the second iteration's rollout (6 steps each)
+                os.kill(os.getpid(), signal.SIGINT)
+            return super().step(action)
+
+    t = _trainer(tmp_path, lambda: InterruptedEnv(8, seed=3))
+    t.run()
+    assert t.stop_requested and t.iteration == 2 < t.total_iterations
+    assert len((tmp_path / "progress.csv").read_text().splitlines()) == 1 + 2  # header and two rows
+    again = _trainer(tmp_path, lambda: FakeEnv(8, seed=3))
+    assert again.try_resume() and again.iteration == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # pytest's Ctrl-C is back

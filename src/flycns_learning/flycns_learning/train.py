@@ -13,6 +13,8 @@ import json
 import os
 import pathlib
 import shutil
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -264,15 +266,24 @@ class Trainer:
                    std=round(self.policy.log_std.detach().exp().mean().item(), 4), **{k: round(v, 5) for k, v in diag.items()})
         return row
 
+    def request_stop(self) -> None:
+        """Stop after the current iteration, with a checkpoint (exact resume needs its boundary)."""
+        self.stop_requested = True
+
     def run(self, max_wall_s: float | None = None, log_every: int = 1) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(asdict(self.cfg), indent=1))
         csv_path = self.out / "progress.csv"
         last_ck, t_start = time.time(), time.time()
         writer = None
+        self.stop_requested = False
+        on_signal = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+        if threading.current_thread() is threading.main_thread():
+            for signum in on_signal:  # Ctrl-C or kill: finish the iteration, save, then stop
+                signal.signal(signum, lambda *_: self.request_stop())
         f = open(csv_path, "a", newline="")
         try:
-            while self.iteration < self.total_iterations:
+            while self.iteration < self.total_iterations and not self.stop_requested:
                 row = self.iterate()
                 if writer is None:
                     writer = csv.DictWriter(f, fieldnames=list(row))
@@ -292,4 +303,10 @@ class Trainer:
                     break
         finally:
             f.close()
+            if threading.current_thread() is threading.main_thread():
+                for signum, handler in on_signal.items():
+                    signal.signal(signum, handler)
         self.save()
+        if self.stop_requested:
+            self.log(f"stopped on request at iteration {self.iteration}, {self.env_steps} env steps; "
+                     "the same command resumes")
