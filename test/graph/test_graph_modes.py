@@ -14,18 +14,23 @@ from rclpy.executors import SingleThreadedExecutor
 from conftest import policy_dir
 from flycns_bridge.audit import audit
 from flycns_bridge.bag import read_messages
+from flycns_bridge.bus_spec import NUM_LIMBS
 from flycns_bringup.launcher import GraphConfig, check_rt_priority, run
 from flycns_bringup.plot_run import plot_run
 
 
-def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path):
-    s = run(GraphConfig(policy=policy_dir("full"), out=tmp_path, timing="realtime", steps=250, commands="scripted",
+@pytest.mark.parametrize("name", ["full", "flycns_b025"])
+def test_realtime_runs_at_50_hz_and_reports_latency_and_misses(tmp_path, name):
+    s = run(GraphConfig(policy=policy_dir(name), out=tmp_path, timing="realtime", steps=250, commands="scripted",
                         timeout=120))
     assert s["steps"] == 250
     assert 45 < s["steps_per_s"] < 55
     assert 0 < s["latency_ms_p50"] <= s["latency_ms_p99"] <= s["latency_ms_max"] < 100
     assert s["missed_deadline"] >= 0 and s["missed_commands"] >= 0
     assert s["falls"] == 0
+    assert s["missed_commands"] < 0.1 * NUM_LIMBS * 250  # the loop closes in time nearly always
+    if name == "flycns_b025":  # gated: its acks and deadline slots carry the step, at about its budget
+        assert 0.1 < s["bits_fraction_of_full"] < 0.4
     cpu = s["cpu_ms_per_step"]  # sampled from /proc while the graph ran
     assert set(cpu) == {"sim", "bus", "coordinator", "limb_0", "limb_1", "limb_2", "limb_3", "total"}
     assert all(0 < v < 20 for k, v in cpu.items() if k != "total")  # 20 ms = one whole 50 Hz period
