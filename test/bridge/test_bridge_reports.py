@@ -34,6 +34,9 @@ def test_a_packet_that_missed_its_step_is_used_at_the_next():
     assert book.take(4) == {1: "late"}
     book.silent(1, 5)
     assert book.take(5) == {}  # used once, then forgotten
+    book.packet(1, 4, "two late")  # came after step 5 was taken: stale by the next step
+    book.silent(1, 6)
+    assert book.take(6) == {}
 
 
 def test_reset_forgets_the_previous_episode():

@@ -69,3 +69,4 @@ def test_every_node_starts_each_episode_afresh(tmp_path):
                                    atol=1e-5, rtol=0)
         mine = stats["episode"] == episode
         np.testing.assert_array_equal(stats["sent_mask"][mine, 0], ref.trajectory["info_mask_up"][episode])
+        np.testing.assert_array_equal(stats["sent_mask"][mine, 1], ref.trajectory["info_mask_down"][episode])

@@ -170,6 +170,8 @@ class BusNode(Node):
         if handshaking:
             if time.monotonic() - self.last_progress > 1.0:
                 self._slot(BusSlot.PHASE_EPISODE_START, 0)  # a node that joined late hears it again
+                self.get_logger().info(f"episode {self.episode}: waiting for {self._missing()} to answer",
+                                       throttle_duration_sec=self.timeout)
             return
         with self.lock:
             self._try_close()

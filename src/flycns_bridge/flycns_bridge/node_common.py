@@ -84,6 +84,18 @@ class QosChooser:
         return qos_names.qos_profile(self.overrides.get(topic, self.default))
 
 
+RECORDER_SCOPES = ("none", "bus", "all")
+
+
+def recorder_readers(node: Node) -> tuple[int, int]:
+    """Extra readers a recorder adds, from the node's `recorder` parameter: (on the bus topics
+    (packets, slots, acks, stats), on the other data topics (states, commands))."""
+    scope = param(node, "recorder", "none", "a recorder reads: none | bus (the bus topics) | all (every topic)")
+    if scope not in RECORDER_SCOPES:
+        raise ValueError(f"parameter recorder={scope!r} is not one of {RECORDER_SCOPES}")
+    return int(scope != "none"), int(scope == "all")
+
+
 def control_qos():
     """Slots and acks must never be lost, whatever the data topics use."""
     return qos_names.qos_profile("reliable")
@@ -151,6 +163,17 @@ class BusReporter:
             else FlatPublisher(node, SlotAck, ack_topic(step_phase), control_qos())
         self.rejected = 0
         self.bus_id: int | None = None
+        self.start_acked: int | None = None  # the episode whose EPISODE_START this node acked
+
+    def ack_start(self, episode: int) -> None:
+        self.start_acked = episode
+        self.ack(episode, 0, BusSlot.PHASE_EPISODE_START)
+
+    def repeat_start(self, episode: int) -> None:
+        """The bus repeated EPISODE_START for a node it has not heard: ack again if this one
+        already did (its ack was lost), without resetting a node that may have begun the episode."""
+        if self.start_acked == episode:
+            self.ack(episode, 0, BusSlot.PHASE_EPISODE_START)
 
     def same_bus(self, ack) -> bool:
         """Whether an ack another node sent is from a node of the bus this one follows."""
@@ -247,7 +270,9 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
                 done.set_result(None)
                 executor.wake()
 
-        node.create_timer(FINISH_POLL_S, watch)
+        from rclpy.clock import Clock, ClockType
+
+        node.create_timer(FINISH_POLL_S, watch, clock=Clock(clock_type=ClockType.STEADY_TIME))  # sim time may stop
         while rclpy.ok() and not done.done():
             executor.spin_until_future_complete(done, 1.0)
         return int(getattr(node, "exit_code", 0)) if done.done() else 130

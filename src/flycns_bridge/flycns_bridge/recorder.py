@@ -97,7 +97,7 @@ class RecorderNode(Node):
             self.create_timer(0.2, self._done)
 
     def _ack_when_hearing(self, slot: BusSlot) -> None:
-        when_ready(self, self._hearing, lambda: self.bus.ack(slot.episode, slot.step, slot.phase))
+        when_ready(self, self._hearing, lambda: self.bus.ack_start(int(slot.episode)))
 
     def _hearing(self) -> bool:
         """Every topic that must have a writer in this architecture has a matched one."""

@@ -45,14 +45,16 @@ class ReportBook:
     def take(self, step: int) -> dict[int, Any]:
         """The packets to use at `step`, by sender, and forget everything up to it.
 
-        A sender's packet of this step, or else its newest of an earlier step: one that came
+        A sender's packet of this step, or else its packet of the step before: one that came
         after the receiver had gone on (realtime, a deadline miss) is used now, as a real bus
-        would. Lockstep never has one (its receivers refuse packets older than their step)."""
+        would; an older one is stale. Lockstep never has one (its receivers refuse packets
+        older than their step)."""
         used = {}
         for sender in self.senders:
-            steps = [s for (who, s) in self._packets if who == sender and s <= step]
-            if steps:
-                used[sender] = self._packets[(sender, max(steps))]
+            for s in (step, step - 1):
+                if (sender, s) in self._packets:
+                    used[sender] = self._packets[(sender, s)]
+                    break
         self._packets = {k: p for k, p in self._packets.items() if k[1] > step}
         self._silent = {k for k in self._silent if k[1] > step}
         self._closed = {s for s in self._closed if s > step}

@@ -128,22 +128,24 @@ def node_specs(cfg: GraphConfig) -> list[tuple[str, str, dict[str, object]]]:
     """(process name, role, parameters) of every node the graph needs."""
     policy = load_policy(cfg.policy)
     common = {"qos": cfg.qos, "qos_overrides": cfg.qos_overrides}
+    # Every node counts a recorder among the readers it must reach before it reports ready.
+    recorder = {"recorder": "none" if cfg.record is None else "all" if cfg.record_all else "bus"}
     budget = float(policy.manifest.get("budget") or 0.0)
     specs = [
         ("bus", "bus", {**common, "timing": cfg.timing, "architecture": "modular" if policy.modular else "central",
                         "episodes": cfg.episodes, "steps": cfg.steps, "budget_fraction": budget,
                         "stats_path": str(cfg.out / "bus_stats.npz"), "recorder": cfg.record is not None}),
-        ("sim", "sim", {**common, "timing": cfg.timing, "command_source": cfg.commands, "steps": cfg.steps,
+        ("sim", "sim", {**common, **recorder, "timing": cfg.timing, "command_source": cfg.commands, "steps": cfg.steps,
                         "seed": cfg.seed, "noise": cfg.noise, "result_path": str(cfg.out / "sim_result.json"),
                         "trace_path": str(cfg.out / "sim_trace.npz")}),
     ]
     if policy.modular:
-        cap = {"hard_cap_bits_per_step": cfg.hard_cap_bits, "timing": cfg.timing, "recorder": cfg.record is not None}
-        specs += [(f"limb_{i}", "limb", {**common, **cap, "limb": i, "policy_dir": str(policy.folder)})
+        cap = {"hard_cap_bits_per_step": cfg.hard_cap_bits, "timing": cfg.timing}
+        specs += [(f"limb_{i}", "limb", {**common, **cap, **recorder, "limb": i, "policy_dir": str(policy.folder)})
                   for i in range(NUM_LIMBS)]
-        specs.append(("coordinator", "coordinator", {**common, **cap, "policy_dir": str(policy.folder)}))
+        specs.append(("coordinator", "coordinator", {**common, **cap, **recorder, "policy_dir": str(policy.folder)}))
     else:
-        specs.append(("central", "central", {**common, "policy_dir": str(policy.folder)}))
+        specs.append(("central", "central", {**common, **recorder, "policy_dir": str(policy.folder)}))
     if cfg.record is not None:
         specs.append(("recorder", "recorder", {**common, "bag": str(cfg.record), "all": cfg.record_all,
                                                 "architecture": "modular" if policy.modular else "central"}))

@@ -34,13 +34,13 @@ def generate_launch_description() -> LaunchDescription:
              parameters=[{"timing": arg["timing"], "command_source": arg["command_source"], "steps": arg["steps"],
                           "seed": arg["seed"], "qos": arg["qos"]}]),
         Node(package="flycns_coordinator", executable="coordinator_node", name="coordinator", condition=modular,
-             parameters=[{"policy_dir": arg["policy_dir"], "qos": arg["qos"]}]),
+             parameters=[{"policy_dir": arg["policy_dir"], "timing": arg["timing"], "qos": arg["qos"]}]),
         Node(package="flycns_coordinator", executable="central_node", name="central", condition=central,
              parameters=[{"policy_dir": arg["policy_dir"], "qos": arg["qos"]}]),
     ]
     nodes += [
         Node(package="flycns_limb", executable="limb_node", name=f"limb_{i}", condition=modular,
-             parameters=[{"limb": i, "policy_dir": arg["policy_dir"], "qos": arg["qos"]}])
+             parameters=[{"limb": i, "policy_dir": arg["policy_dir"], "timing": arg["timing"], "qos": arg["qos"]}])
         for i in range(4)
     ]
     return LaunchDescription(

@@ -20,6 +20,7 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recorder_readers,
     spin,
     subscribe_flat,
     when_matched,
@@ -33,6 +34,7 @@ class CentralNode(Node):
         super().__init__("central")
         policy = load_policy(param(self, "policy_dir", "", "exported policy folder (method central)"))
         self.agent = policy.central_agent()
+        self.recorded = recorder_readers(self)  # extra readers: (bus topics, other topics)
         qos = QosChooser(self)
         self.bus = BusReporter(self, SlotAck.ROLE_CENTRAL)
         reject = self.bus.reject
@@ -53,12 +55,14 @@ class CentralNode(Node):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             if slot.episode == self.episode:
-                return  # the bus repeats it for a node that joined late; this one has started
+                self.bus.repeat_start(self.episode)
+                return
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             self.limbs, self.body = {}, None
-            when_matched(self, [(p, 1) for p in self.pub_cmd] + [(self.bus.pub, 1)],
-                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START))
+            bus, data = self.recorded
+            when_matched(self, [(p, 1 + data) for p in self.pub_cmd] + [(self.bus.pub, 1 + bus)],
+                         lambda: self.bus.ack_start(self.episode))
         elif slot.phase == BusSlot.PHASE_STOP:
             self.finished = True
 

@@ -25,6 +25,7 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recorder_readers,
     spin,
     subscribe_flat,
     when_matched,
@@ -41,7 +42,7 @@ class CoordinatorNode(Node):
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
         self.agent = policy.coordinator_agent()
         self.budgets = [ChannelBudget(cap) for _ in range(NUM_LIMBS)]
-        self.observed = bool(param(self, "recorder", False, "a recorder also reads the bus topics"))
+        self.recorded = recorder_readers(self)  # extra readers: (bus topics, other topics)
         realtime = param(self, "timing", "lockstep", "lockstep | realtime (late packets are used next step)")
         qos = QosChooser(self)
         self.bus = BusReporter(self, SlotAck.ROLE_COORDINATOR, step_phase=BusSlot.PHASE_DESCEND)
@@ -73,7 +74,8 @@ class CoordinatorNode(Node):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             if slot.episode == self.episode:
-                return  # the bus repeats it for a node that joined late; this one has started
+                self.bus.repeat_start(self.episode)
+                return
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)
             for guard, budget in zip(self.seq_guards, self.budgets):
@@ -81,13 +83,12 @@ class CoordinatorNode(Node):
                 budget.reset()
             self.body, self.coordinated = None, None
             self.up.reset()
-            # Its packets reach a limb and the bus, its acks the bus and the four limbs (and each
-            # a recorder); and it hears all its sources.
-            extra = int(self.observed)
-            when_matched(self, [(p, 2 + extra) for p in self.pub_down]
-                         + [(self.bus.pub, 1), (self.bus.step_pub, 1 + NUM_LIMBS + extra)],
-                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
-                         sources=self.sources)
+            # Its packets reach a limb and the bus, its step acks the bus and the four limbs, its
+            # start ack the bus (each also a recorder); and it hears all its sources.
+            bus = self.recorded[0]
+            when_matched(self, [(p, 2 + bus) for p in self.pub_down]
+                         + [(self.bus.pub, 1 + bus), (self.bus.step_pub, 1 + NUM_LIMBS + bus)],
+                         lambda: self.bus.ack_start(self.episode), sources=self.sources)
         elif slot.phase == BusSlot.PHASE_DESCEND and slot.episode == self.episode:
             self.up.slot_closed(int(slot.step))
             self._try_coordinate()

@@ -267,8 +267,12 @@ class Trainer:
         return row
 
     def request_stop(self) -> None:
-        """Stop after the current iteration, with a checkpoint (exact resume needs its boundary)."""
+        """Stop after the current iteration, with a checkpoint (exact resume needs its boundary);
+        asked twice, stop now (the progress since the last checkpoint is lost)."""
+        if self.stop_requested:
+            raise KeyboardInterrupt("asked twice to stop")
         self.stop_requested = True
+        self.log("stopping after this iteration (again to stop now)")
 
     def run(self, max_wall_s: float | None = None, log_every: int = 1) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -305,7 +309,8 @@ class Trainer:
             f.close()
             if threading.current_thread() is threading.main_thread():
                 for signum, handler in on_signal.items():
-                    signal.signal(signum, handler)
+                    if handler is not None:  # None: set outside Python, cannot be put back
+                        signal.signal(signum, handler)
         self.save()
         if self.stop_requested:
             self.log(f"stopped on request at iteration {self.iteration}, {self.env_steps} env steps; "

@@ -26,6 +26,7 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recorder_readers,
     spin,
     subscribe_flat,
     when_matched,
@@ -45,7 +46,7 @@ class LimbNode(Node):
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
         self.agent = policy.limb_agent(self.limb)
         self.budget = ChannelBudget(cap)
-        self.observed = bool(param(self, "recorder", False, "a recorder also reads the bus topics"))
+        self.recorded = recorder_readers(self)  # extra readers: (bus topics, other topics)
         realtime = param(self, "timing", "lockstep", "lockstep | realtime (late packets are used next step)")
         qos = QosChooser(self)
         i = self.limb
@@ -77,19 +78,19 @@ class LimbNode(Node):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             if slot.episode == self.episode:
-                return  # the bus repeats it for a node that joined late; this one has started
+                self.bus.repeat_start(self.episode)
+                return
             self.episode, self.step, self.acted = int(slot.episode), None, None
             self.agent.reset(self.episode)
             self.budget.reset()
             self.guard.reset()
             self.down.reset()
-            # Its packets and silent-step acks reach the coordinator and the bus (and a recorder),
-            # its commands the sim; and it hears its three sources.
-            readers = 2 + int(self.observed)
-            when_matched(self, [(self.pub_up, readers), (self.pub_cmd, 1), (self.bus.pub, 1),
-                                (self.bus.step_pub, readers)],
-                         lambda: self.bus.ack(self.episode, slot.step, BusSlot.PHASE_EPISODE_START),
-                         sources=[(sub, 1) for sub in self.sources])
+            # Its packets and silent-step acks reach the coordinator and the bus, its commands the
+            # sim, its start ack the bus (each also a recorder); and it hears its three sources.
+            bus, data = self.recorded
+            when_matched(self, [(self.pub_up, 2 + bus), (self.pub_cmd, 1 + data), (self.bus.pub, 1 + bus),
+                                (self.bus.step_pub, 2 + bus)],
+                         lambda: self.bus.ack_start(self.episode), sources=[(sub, 1) for sub in self.sources])
         elif slot.phase == BusSlot.PHASE_ACT and slot.episode == self.episode:
             self.down.slot_closed(int(slot.step))
             self._try_act()

@@ -34,6 +34,7 @@ from flycns_bridge.node_common import (
     control_qos,
     limb_topic,
     param,
+    recorder_readers,
     spin,
     stamp,
     subscribe_flat,
@@ -57,6 +58,7 @@ class SimNode(Node):
         self.realtime = param(self, "timing", "lockstep", "lockstep | realtime") == "realtime"
         self.result_path = param(self, "result_path", "", "JSON file for per-episode metrics")
         self.trace_path = param(self, "trace_path", "", "npz file for per-step traces")
+        self.recorded = recorder_readers(self)  # extra readers: (bus topics, other topics)
         qos = QosChooser(self)
         self.env = episode_env(self.source, noise=noise, seed=self.seed)
         self.cmd_range = np.asarray(self.env.config.command_a, dtype=np.float64)
@@ -99,14 +101,16 @@ class SimNode(Node):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
             if slot.episode == self.episode:
-                return  # the bus repeats it for a node that joined late; this one has started
+                self.bus.repeat_start(self.episode)
+                return
             self.episode, self.t = int(slot.episode), 0
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
             self.have[:] = False
             self.actions[:] = 0.0
-            when_matched(self, [(p, 1) for p in self.pub_limb] + [(self.pub_body, 1), (self.bus.pub, 1)],
-                         lambda: self.bus.ack(self.episode, 0, BusSlot.PHASE_EPISODE_START),
-                         sources=[(sub, 1) for sub in self.sources])
+            bus, data = self.recorded  # a recorder reads the acks, and with `all` the states too
+            when_matched(self, [(p, 1 + data) for p in self.pub_limb] + [(self.pub_body, 1 + data),
+                                                                         (self.bus.pub, 1 + bus)],
+                         lambda: self.bus.ack_start(self.episode), sources=[(sub, 1) for sub in self.sources])
         elif slot.phase == BusSlot.PHASE_SENSE and slot.episode == self.episode:
             if slot.step == 0:
                 self._publish_state()
