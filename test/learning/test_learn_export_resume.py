@@ -133,10 +133,11 @@ def test_ctrl_c_during_training_stops_at_the_iteration_boundary_with_a_checkpoin
                 os.kill(os.getpid(), signal.SIGINT)
             return super().step(action)
 
+    before = signal.getsignal(signal.SIGINT)
     t = _trainer(tmp_path, lambda: InterruptedEnv(8, seed=3))
     t.run()
     assert t.stop_requested and t.iteration == 2 < t.total_iterations
     assert len((tmp_path / "progress.csv").read_text().splitlines()) == 1 + 2  # header and two rows
     again = _trainer(tmp_path, lambda: FakeEnv(8, seed=3))
     assert again.try_resume() and again.iteration == 2
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # pytest's Ctrl-C is back
+    assert signal.getsignal(signal.SIGINT) is before  # the caller's Ctrl-C handling is back
