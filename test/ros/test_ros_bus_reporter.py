@@ -13,7 +13,7 @@ from flycns_bridge.node_common import BusReporter  # noqa: E402
 def reporter():
     rclpy.init()
     node = Node("reporter_test")
-    yield BusReporter(node, SlotAck.ROLE_LIMB, limb=2)
+    yield BusReporter(node, SlotAck.ROLE_LIMB, limb=2, step_phase=BusSlot.PHASE_ASCEND)
     node.destroy_node()
     rclpy.shutdown()
 
@@ -50,3 +50,20 @@ def test_an_observer_joining_a_running_graph_follows_the_first_slot_it_hears():
     finally:
         node.destroy_node()
         rclpy.shutdown()
+
+
+def test_a_repeated_episode_start_resets_nothing_and_repeats_a_sent_ack(reporter):
+    sent: list[bytes] = []
+    reporter.pub.pub.publish = sent.append
+    start = _slot(9, BusSlot.PHASE_EPISODE_START)
+    reporter.follows(start)
+    assert reporter.new_episode(start)
+    assert not reporter.new_episode(start) and sent == []  # not acked yet: its ack is still pending
+    reporter.ack_start(0)
+    assert not reporter.new_episode(start) and len(sent) == 2  # acked again, the first may be lost
+    assert reporter.new_episode(BusSlot(bus_id=9, episode=1, step=0, phase=BusSlot.PHASE_EPISODE_START))
+
+
+def test_an_ack_of_a_phase_without_its_topic_is_refused(reporter):
+    with pytest.raises(ValueError, match="no topic of its own"):
+        reporter.ack(0, 3, BusSlot.PHASE_DESCEND)  # a limb reports ASCEND, never DESCEND

@@ -161,19 +161,29 @@ class BusReporter:
         # The phase this node reports every step, if its acks have a topic of their own.
         self.step_pub = self.pub if step_phase is None or ack_topic(step_phase) == ACK_TOPIC \
             else FlatPublisher(node, SlotAck, ack_topic(step_phase), control_qos())
+        self._pubs = {ACK_TOPIC: self.pub}
+        if step_phase is not None:
+            self._pubs[ack_topic(step_phase)] = self.step_pub
         self.rejected = 0
         self.bus_id: int | None = None
+        self.episode: int | None = None  # of the last EPISODE_START taken
         self.start_acked: int | None = None  # the episode whose EPISODE_START this node acked
+
+    def new_episode(self, slot) -> bool:
+        """Whether an EPISODE_START begins a new episode for this node. The bus repeats it until
+        every node has answered: a node that has begun is not reset, and acks again if it had
+        acked (its ack may have been lost)."""
+        episode = int(slot.episode)
+        if episode == self.episode:
+            if self.start_acked == episode:
+                self.ack_start(episode)
+            return False
+        self.episode = episode
+        return True
 
     def ack_start(self, episode: int) -> None:
         self.start_acked = episode
         self.ack(episode, 0, BusSlot.PHASE_EPISODE_START)
-
-    def repeat_start(self, episode: int) -> None:
-        """The bus repeated EPISODE_START for a node it has not heard: ack again if this one
-        already did (its ack was lost), without resetting a node that may have begun the episode."""
-        if self.start_acked == episode:
-            self.ack(episode, 0, BusSlot.PHASE_EPISODE_START)
 
     def same_bus(self, ack) -> bool:
         """Whether an ack another node sent is from a node of the bus this one follows."""
@@ -202,8 +212,8 @@ class BusReporter:
                            step=int(step), phase=phase, sent_mask=sent_mask, refused_mask=refused_mask,
                            rejected=self.rejected, episode_over=episode_over)
         self.rejected = 0
-        pub = self.pub if ack_topic(phase) == ACK_TOPIC else self.step_pub
-        if pub.pub.topic_name != ack_topic(phase):
+        pub = self._pubs.get(ack_topic(phase))
+        if pub is None:
             raise ValueError(f"this node reports phase {phase} on no topic of its own")
         pub.publish(msg)
 
@@ -256,6 +266,7 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
         except Exception as exc:  # bad parameter, missing or corrupt policy, unusable folder
             print(f"[flycns] cannot start: {exc}", file=sys.stderr)
             return 2
+        from rclpy.clock import Clock, ClockType
         from rclpy.experimental import EventsExecutor
         from rclpy.task import Future
 
@@ -269,8 +280,6 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
             if getattr(node, "finished", False) and not done.done():
                 done.set_result(None)
                 executor.wake()
-
-        from rclpy.clock import Clock, ClockType
 
         node.create_timer(FINISH_POLL_S, watch, clock=Clock(clock_type=ClockType.STEADY_TIME))  # sim time may stop
         while rclpy.ok() and not done.done():

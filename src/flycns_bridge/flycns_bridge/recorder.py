@@ -90,7 +90,7 @@ class RecorderNode(Node):
     def on_slot(self, slot: BusSlot) -> None:
         if not self.bus.follows(slot):
             return
-        if slot.phase == BusSlot.PHASE_EPISODE_START and self.handshake:
+        if slot.phase == BusSlot.PHASE_EPISODE_START and self.handshake and self.bus.new_episode(slot):
             self._ack_when_hearing(slot)
         elif slot.phase == BusSlot.PHASE_STOP:
             # The stats of the last step and the STOP slot itself are in; let stragglers land.

@@ -73,8 +73,7 @@ class CoordinatorNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
-            if slot.episode == self.episode:
-                self.bus.repeat_start(self.episode)
+            if not self.bus.new_episode(slot):
                 return
             self.episode = int(slot.episode)
             self.agent.reset(self.episode)

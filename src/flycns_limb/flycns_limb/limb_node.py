@@ -77,8 +77,7 @@ class LimbNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
-            if slot.episode == self.episode:
-                self.bus.repeat_start(self.episode)
+            if not self.bus.new_episode(slot):
                 return
             self.episode, self.step, self.acted = int(slot.episode), None, None
             self.agent.reset(self.episode)

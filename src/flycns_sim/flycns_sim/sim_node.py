@@ -100,8 +100,7 @@ class SimNode(Node):
         if not self.bus.follows(slot):
             return
         if slot.phase == BusSlot.PHASE_EPISODE_START:
-            if slot.episode == self.episode:
-                self.bus.repeat_start(self.episode)
+            if not self.bus.new_episode(slot):
                 return
             self.episode, self.t = int(slot.episode), 0
             self.recorder = EpisodeRecorder(self.env, self.source, episode=self.episode)
