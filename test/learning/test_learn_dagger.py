@@ -1,5 +1,6 @@
 """DAgger: plain (all gates open) and through the gated bus with straight-through gates."""
 import numpy as np
+import pytest
 import torch
 
 from fake_env import FakeEnv
@@ -23,11 +24,12 @@ def _mse(lines):
     return [float(line.split("mse ")[1].split()[0]) for line in lines]
 
 
-def test_dagger_with_full_communication_reduces_the_imitation_error():
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_dagger_with_full_communication_reduces_the_imitation_error(precision):
     torch.manual_seed(0)
     env, lines = FakeEnv(num_envs=32), []
     run_dagger(Policy("modular", 0.1), env, LinearTeacher(env), DaggerConfig(iterations=4, steps_per_iter=8, batch_size=128),
-               torch.Generator().manual_seed(0), log=lines.append, train_threads=1)
+               torch.Generator().manual_seed(0), log=lines.append, train_threads=1, precision=precision)
     mse = _mse(lines)
     assert mse[-1] < mse[0]
 
@@ -43,14 +45,15 @@ def test_straight_through_gates_send_as_drawn_and_pass_the_probability_gradient(
     torch.testing.assert_close(logits.grad, p * (1 - p))
 
 
-def test_gated_dagger_holds_the_send_rate_at_the_budget():
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_gated_dagger_holds_the_send_rate_at_the_budget(precision):
     torch.manual_seed(0)
     env, lines = FakeEnv(num_envs=32), []
     policy = Policy("modular", 0.1)  # routers start at sigmoid(3) = 0.95, far over budget
     cfg = GatedDaggerConfig(iterations=8, steps_per_iter=8, sequences_per_batch=16, max_sequences_per_iter=128,
                             lr=1e-3)
     info = run_gated_dagger(policy, env, LinearTeacher(env), cfg, CommConfig("flycns", budget=0.25),
-                            torch.Generator().manual_seed(0), log=lines.append)
+                            torch.Generator().manual_seed(0), log=lines.append, precision=precision)
     sent = [float(line.split("sent ")[1].split()[0]) for line in lines]
     assert sent[0] > 0.8 and 0.15 < info["send_rate"] < 0.35
     assert np.isfinite(info["final_mse"])

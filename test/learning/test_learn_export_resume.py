@@ -1,4 +1,5 @@
 """Export -> reload in a fresh process gives identical outputs; resume after a kill is exact."""
+import csv
 import json
 import pathlib
 import subprocess
@@ -11,7 +12,7 @@ import torch
 from fake_env import FakeEnv
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
-from flycns_learning.train import Trainer, adopt_checkpoint, default_config
+from flycns_learning.train import TrainConfig, Trainer, adopt_checkpoint, default_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RELOAD = r"""
@@ -57,8 +58,9 @@ def test_export_reloaded_in_a_fresh_process_gives_identical_outputs(kind, tmp_pa
     assert man["torch_version"] == torch.__version__ and "dims" in man
 
 
-def _trainer(tmp_path, env_factory, method="flycns"):
-    cfg = default_config(method, 0.25, out_dir=str(tmp_path), total_steps=8 * 6 * 6, seed=3)
+def _trainer(tmp_path, env_factory, method="flycns", precision="bf16", compile_update=False):
+    cfg = default_config(method, 0.25, out_dir=str(tmp_path), total_steps=8 * 6 * 6, seed=3, precision=precision,
+                         compile_update=compile_update)
     cfg.ppo.num_envs, cfg.ppo.unroll, cfg.ppo.epochs, cfg.ppo.minibatches = 8, 6, 2, 2
     cfg.comm.anneal_end = 0.5
     return Trainer(cfg, env_factory=env_factory, log=lambda s: None)
@@ -68,8 +70,9 @@ def _params(t):
     return torch.cat([p.detach().flatten() for p in list(t.policy.parameters()) + list(t.critic.parameters())])
 
 
-@pytest.mark.parametrize("env_kind", ["fake", "go1"])
-def test_resume_after_kill_gives_the_same_next_update(tmp_path, env_kind):
+@pytest.mark.parametrize("env_kind,precision,compiled", [("fake", "fp32", False), ("fake", "bf16", True),
+                                                         ("go1", "bf16", False)])
+def test_resume_after_kill_gives_the_same_next_update(tmp_path, env_kind, precision, compiled):
     if env_kind == "go1":
         pytest.importorskip("flycns_sim.env")
         from flycns_sim.env import Go1JoystickEnv
@@ -77,24 +80,37 @@ def test_resume_after_kill_gives_the_same_next_update(tmp_path, env_kind):
         factory = lambda: Go1JoystickEnv(8, seed=3, num_threads=1)
     else:
         factory = lambda: FakeEnv(8, seed=3)
-    a = _trainer(tmp_path / "a", factory)
+    a = _trainer(tmp_path / "a", factory, precision=precision, compile_update=compiled)
     for _ in range(3):
         a.iterate()
     a.save()  # "killed" here: a new process would rebuild everything from config + checkpoint
     row_a = a.iterate()
-    b = _trainer(tmp_path / "a", factory)
+    b = _trainer(tmp_path / "a", factory, precision=precision, compile_update=compiled)
     assert b.try_resume() and b.iteration == 3
     row_b = b.iterate()
     torch.testing.assert_close(_params(a), _params(b), rtol=0, atol=0)
     assert a.lam == b.lam and row_a["reward"] == row_b["reward"]
 
 
-def test_same_seed_gives_the_same_run(tmp_path):
+@pytest.mark.parametrize("precision,compiled", [("fp32", False), ("bf16", False), ("bf16", True)])
+def test_same_seed_gives_the_same_run(tmp_path, precision, compiled):
     f = lambda: FakeEnv(8, seed=3)
-    a, b = _trainer(tmp_path / "a", f), _trainer(tmp_path / "b", f)
+    a, b = (_trainer(tmp_path / d, f, precision=precision, compile_update=compiled) for d in "ab")
     for _ in range(2):
         a.iterate(), b.iterate()
     torch.testing.assert_close(_params(a), _params(b), rtol=0, atol=0)
+
+
+def test_precision_changes_the_run_and_is_kept_by_a_resume(tmp_path):
+    f = lambda: FakeEnv(8, seed=3)
+    a, b = _trainer(tmp_path / "a", f, precision="fp32"), _trainer(tmp_path / "b", f, precision="bf16")
+    a.iterate(), b.iterate()
+    assert not torch.equal(_params(a), _params(b))  # the switch really reaches the forward passes
+    b.save()
+    saved = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["config"]
+    assert saved["precision"] == "bf16"
+    del saved["precision"]  # a run saved before the switch existed trained in float32
+    assert TrainConfig.from_dict(saved).precision == "fp32"
 
 
 def test_resume_from_a_source_seeds_the_run_once_and_then_its_own_progress_wins(tmp_path):
@@ -141,3 +157,16 @@ def test_ctrl_c_during_training_stops_at_the_iteration_boundary_with_a_checkpoin
     again = _trainer(tmp_path, lambda: FakeEnv(8, seed=3))
     assert again.try_resume() and again.iteration == 2
     assert signal.getsignal(signal.SIGINT) is before  # the caller's Ctrl-C handling is back
+
+
+def test_in_training_evaluation_scores_the_policy_every_n_iterations_and_at_the_end(tmp_path):
+    pytest.importorskip("flycns_sim.env")
+    cfg = default_config("flycns", 0.25, out_dir=str(tmp_path), total_steps=8 * 6 * 3, seed=3, compile_update=False,
+                         eval_every=2, eval_resets=1)
+    cfg.ppo.num_envs, cfg.ppo.unroll, cfg.ppo.epochs, cfg.ppo.minibatches = 8, 6, 1, 1
+    t = Trainer(cfg, env_factory=lambda: FakeEnv(8, seed=3), log=lambda s: None)
+    t.run()
+    with open(tmp_path / "progress.csv") as f:
+        scores = [row["eval_S"] for row in csv.DictReader(f)]
+    assert scores[0] == "" and len(scores) == 3
+    assert all(0.0 <= float(s) <= 1.0 for s in scores[1:])  # iteration 2, and the last one

@@ -30,8 +30,8 @@ def test_clipped_policy_loss_matches_a_hand_computed_batch():
     loss, d = ppo_losses(ac, mb, cfg, 0.0, 1.0, 1.0)
     an = adv / adv.std()
     expected = -0.5 * (min(1.5 * an[0], 1.2 * an[0]) + min(0.5 * an[1], 0.8 * an[1]))
-    assert d["pg"] == pytest.approx(float(expected), abs=1e-5)
-    assert d["clipfrac"] == pytest.approx(1.0)
+    assert float(d["pg"]) == pytest.approx(float(expected), abs=1e-5)
+    assert float(d["clipfrac"]) == pytest.approx(1.0)
     assert loss.item() == pytest.approx(float(expected), abs=1e-5)
 
 
@@ -44,7 +44,7 @@ def test_value_loss_is_half_squared_error():
     mb = dict(state=torch.randn(4, 48), priv=priv, action=torch.zeros(4, 12), logp=torch.zeros(4),
               adv=torch.randn(4), ret=v + 2.0)
     _, d = ppo_losses(ac, mb, PPOConfig(), 0.0, 1.0, 1.0)
-    assert d["v"] == pytest.approx(2.0, rel=1e-5)
+    assert float(d["v"]) == pytest.approx(2.0, rel=1e-5)
 
 
 def test_gae_on_a_two_step_episode():
@@ -60,13 +60,14 @@ def test_gae_on_a_two_step_episode():
     assert r.advantages[0, 0] == pytest.approx(d0 + 0.9 * 0.8 * d1)
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("method", ["flycns", "asym", "full"])
-def test_gate_log_probs_reevaluated_from_stored_samples_equal_the_rollout_ones(method):
+def test_gate_log_probs_reevaluated_from_stored_samples_equal_the_rollout_ones(method, precision):
     torch.manual_seed(0)
     env = FakeEnv(8)
     pol, critic = Policy("modular", 0.3), Critic()
     comm = CommConfig(method, budget=0.25, anneal_start=0.0, anneal_end=0.5)
-    ac = ActorCritic(pol, critic, comm)
+    ac = ActorCritic(pol, critic, comm, precision)
     obs = env.reset()
     gen = torch.Generator().manual_seed(0)
     r, *_ , last_v = collect_rollout(env, ac, obs, BusState.initial(8), (env.episode_ids.copy(), env.step_in_episode.copy()),
@@ -77,7 +78,7 @@ def test_gate_log_probs_reevaluated_from_stored_samples_equal_the_rollout_ones(m
     if method != "full":
         assert 0 < float(mb["g_up"].mean()) < 1  # some packets were skipped
     _, d = ppo_losses(ac, mb, PPOConfig(), 0.0, 1.0, r.p_min)
-    assert d["approx_kl"] < 1e-10  # ratio == 1: the same gates, caches and log-probs
+    assert float(d["approx_kl"]) < 1e-10  # ratio == 1: the same gates, caches and log-probs
 
 
 def test_lambda_rises_over_budget_and_falls_to_zero_under_it():

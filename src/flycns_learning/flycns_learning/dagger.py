@@ -19,6 +19,7 @@ from flycns_bridge.bus_spec import Direction
 
 from .bus import BusState, GateConfig, SampledGates, bus_step
 from .model import Policy
+from .precision import autocast
 from flycns_sim.observation import split_observation
 
 
@@ -42,21 +43,29 @@ def student_mean(policy: Policy, state: torch.Tensor) -> torch.Tensor:
 
 
 def run_dagger(policy: Policy, env, teacher, cfg: DaggerConfig, gen: torch.Generator, log=print,
-               train_threads: int = 2) -> dict:
+               train_threads: int = 2, precision: str = "fp32") -> dict:
     opt = torch.optim.Adam([p for n, p in policy.named_parameters() if n != "log_std"], lr=cfg.lr)
     obs = env.reset()
     states, labels = [], []
     t0, interactions = time.time(), 0
+    t_collect = t_regress = 0.0
+    regressed = 0
     for it in range(cfg.iterations):
+        tc = time.time()
         with torch.no_grad():
             for _ in range(cfg.steps_per_iter):
                 s = torch.from_numpy(obs["state"])
                 target = teacher(s)
                 states.append(s)
                 labels.append(target)
-                a = target if it == 0 else student_mean(policy, s)
+                if it == 0:
+                    a = target
+                else:
+                    with autocast(precision):
+                        a = student_mean(policy, s)
                 obs, _, _, _ = env.step(a.numpy())
                 interactions += s.shape[0]
+        t_collect += time.time() - tc
         new = torch.cat(states[-cfg.steps_per_iter:])
         policy.state_norm.update(new)
         policy.sync_normalizers()
@@ -66,13 +75,19 @@ def run_dagger(policy: Policy, env, teacher, cfg: DaggerConfig, gen: torch.Gener
         losses = []
         rollout_threads = torch.get_num_threads()
         torch.set_num_threads(train_threads)  # the physics is idle during the regression
+        tr = time.time()
         for _ in range(max(1, n_samples // cfg.batch_size)):
             idx = torch.randint(0, n, (cfg.batch_size,), generator=gen)
-            loss = (student_mean(policy, X[idx]) - Y[idx]).pow(2).mean()
+            with autocast(precision):
+                a = student_mean(policy, X[idx])
+            loss = (a - Y[idx]).pow(2).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             losses.append(loss.item())
+            regressed += cfg.batch_size
+        t_regress += time.time() - tr
         torch.set_num_threads(rollout_threads)
         log(f"dagger it {it}: data {n} mse {np.mean(losses[-20:]):.5f} interactions {interactions} wall {time.time() - t0:.1f}s")
-    return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(np.mean(losses[-20:])))
+    return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(np.mean(losses[-20:])),
+                collect_steps_per_s=interactions / t_collect, regress_samples_per_s=regressed / t_regress)

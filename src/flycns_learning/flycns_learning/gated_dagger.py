@@ -30,6 +30,7 @@ from flycns_bridge.bus_spec import Direction
 from .bus import BusState, GateConfig, SampledGates, StoredGates, StraightThroughGates, bus_step
 from .model import Policy
 from .ppo import CommConfig, kl_to_prior
+from .precision import autocast
 from flycns_sim.observation import split_observation
 
 
@@ -68,7 +69,8 @@ def _uniforms(seed: int, ep, direction: Direction) -> torch.Tensor:
     return torch.from_numpy(gating.gate_uniforms(seed, ep[0], ep[1], int(direction)).astype(np.float32))
 
 
-def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateConfig, steps: int, drive_teacher: bool):
+def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateConfig, steps: int, drive_teacher: bool,
+             precision: str):
     start, sent = bus, 0.0
     rows = {k: [] for k in ("state", "label", "done", "u_up", "u_down", "g_up", "g_down")}
     for _ in range(steps):
@@ -76,7 +78,8 @@ def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateCo
         limb_obs, global_obs = split_observation(s)
         up = SampledGates(gates, Direction.ASCENDING, *ep)
         down = SampledGates(gates, Direction.DESCENDING, *ep)
-        out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
+        with autocast(precision):
+            out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
         target = teacher(s)
         sent += float(torch.cat([out.g_up, out.g_down], -1).mean())
         rows["state"].append(s)
@@ -116,7 +119,7 @@ def unroll(policy: Policy, state, up, down, done, start: BusState, learned: bool
 
 
 def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm: CommConfig, gen: torch.Generator,
-                     log=print, train_threads: int = 1) -> dict:
+                     log=print, train_threads: int = 1, precision: str = "fp32") -> dict:
     assert policy.kind == "modular" and comm.method in ("asym", "flycns", "periodic"), "gated DAgger needs a gated method"
     learned = comm.learned_gates
     params = [p for n, p in policy.named_parameters() if n != "log_std"]
@@ -128,10 +131,15 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
     ep = (np.asarray(env.episode_ids), np.asarray(env.step_in_episode))
     data: list[Window] = []
     t0, interactions = time.time(), 0
+    t_collect = t_regress = 0.0
+    regressed = 0
     for it in range(cfg.iterations):
         budget_t = cfg.working_budget(it, comm.budget)
+        tc = time.time()
         with torch.no_grad():
-            window, obs, bus, ep = _collect(policy, env, teacher, obs, bus, ep, gates, cfg.steps_per_iter, it == 0)
+            window, obs, bus, ep = _collect(policy, env, teacher, obs, bus, ep, gates, cfg.steps_per_iter, it == 0,
+                                            precision)
+        t_collect += time.time() - tc
         interactions += n_env * cfg.steps_per_iter
         data.append(window)
         policy.state_norm.update(window.state)
@@ -139,12 +147,15 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
         rollout_threads = torch.get_num_threads()
         torch.set_num_threads(train_threads)
         logs = []
+        tr = time.time()
         for _ in range(max(1, cfg.max_sequences_per_iter // cfg.sequences_per_batch)):
             w = data[int(torch.randint(len(data), (1,), generator=gen))]
             idx = torch.randint(n_env, (cfg.sequences_per_batch,), generator=gen)
             start = w.start.index(idx)
             up, down = (w.u_up, w.u_down) if learned else (w.g_up, w.g_down)
-            a, p_up, p_down = unroll(policy, w.state[:, idx], up[:, idx], down[:, idx], w.done[:, idx], start, learned)
+            with autocast(precision):
+                a, p_up, p_down = unroll(policy, w.state[:, idx], up[:, idx], down[:, idx], w.done[:, idx], start,
+                                         learned)
             mse = (a - w.label[:, idx]).pow(2).mean()
             loss, cost = mse, torch.tensor(w.send_rate)
             if learned:
@@ -157,9 +168,12 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()
             logs.append((mse.item(), cost.item()))
+            regressed += cfg.sequences_per_batch * cfg.steps_per_iter
+        t_regress += time.time() - tr
         torch.set_num_threads(rollout_threads)
         rate = window.send_rate
         mse_i, cost_i = np.mean(logs[-20:], axis=0)
         log(f"gated dagger it {it}: B_t {budget_t:.3f} mse {mse_i:.5f} p {cost_i:.3f} sent {rate:.3f} "
             f"interactions {interactions} wall {time.time() - t0:.1f}s")
-    return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(mse_i), send_rate=rate)
+    return dict(interactions=interactions, wall_s=time.time() - t0, final_mse=float(mse_i), send_rate=rate,
+                collect_steps_per_s=interactions / t_collect, regress_samples_per_s=regressed / t_regress)

@@ -25,12 +25,23 @@ from flycns_sim.observation import GLOBAL_OBS_DIM, LIMB_OBS_DIM, PRIVILEGED_DIM,
 NORM_CLIP = 10.0
 
 
+class FullPrecisionLinear(nn.Linear):
+    """An output layer that computes in float32 even inside a bf16 autocast region (precision.py)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast("cpu", enabled=False):
+            return torch.nn.functional.linear(x.float(), self.weight, self.bias)
+
+
 def mlp(sizes: list[int], out_act: bool = False) -> nn.Sequential:
+    """ELU MLP; without `out_act` the last layer is an output head, kept float32 under autocast.
+    The ELUs work in place: their backward then reads the saved output instead of recomputing exp."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2 or out_act:
-            layers.append(nn.ELU())
+        last = i == len(sizes) - 2
+        layers.append((FullPrecisionLinear if last and not out_act else nn.Linear)(sizes[i], sizes[i + 1]))
+        if not last or out_act:
+            layers.append(nn.ELU(inplace=True))
     return nn.Sequential(*layers)
 
 
@@ -129,9 +140,13 @@ class CoordinatorModule(nn.Module):
         age = age_up.clamp(max=self.age_cap) / self.age_cap
         hg = self.trunk(torch.cat([x, msg_up.reshape(b, -1), age], dim=-1))
         m_down = torch.tanh(self.msg_down(hg)).reshape(b, self.num_limbs, self.payload)
-        hg4 = hg.unsqueeze(1).expand(b, self.num_limbs, hg.shape[-1])
-        e = self.limb_onehot.unsqueeze(0).expand(b, self.num_limbs, self.num_limbs)
-        logit_down = self.router_down(torch.cat([hg4, e], dim=-1)).squeeze(-1)
+        # R_down([h^G, e_i]) for the four limbs: the first layer splits into W_h h^G, computed once
+        # per row, plus the limb's one-hot column W_e e_i, so no (B, 4, HG + 4) input is built
+        first = self.router_down[0]
+        hg_dim = hg.shape[-1]
+        z = torch.nn.functional.linear(hg, first.weight[:, :hg_dim]).unsqueeze(1)
+        z = z + torch.nn.functional.linear(self.limb_onehot, first.weight[:, hg_dim:], first.bias).unsqueeze(0)
+        logit_down = self.router_down[2](self.router_down[1](z)).squeeze(-1)
         return hg, m_down, logit_down
 
 

@@ -50,13 +50,22 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     man = manifest_from_checkpoint(ck, gate_mode)
     out = export_policy(policy, out_dir, man)
     if copy_checkpoint:
-        # Slim: parameters, Adam, normalizers, lambda, generator and schedule position, but not the
-        # 1024 environments' state (resuming from it restarts the envs; runs/ keeps exact checkpoints).
-        slim = {k: v for k, v in ck.items() if k not in ("env_state", "obs", "bus", "ep_steps", "tracker")}
-        slim["obs"] = None
-        slim["env_state"] = None
-        torch.save(slim, pathlib.Path(out_dir) / "checkpoint.pt")
+        slim_checkpoint(ck, pathlib.Path(out_dir) / "checkpoint.pt")
     return out
+
+
+def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> None:
+    """Save a checkpoint without its environments: parameters, Adam, normalizers, lambda, generator
+    and schedule position, but not the 1024 environments' state (a few MB instead of ~12; resuming
+    from it restarts the envs, so it is not exact; runs/ keeps the exact checkpoints)."""
+    if not isinstance(ck, dict):
+        ck = torch.load(ck, weights_only=False)
+    slim = {k: v for k, v in ck.items() if k not in ("env_state", "obs", "bus", "ep_steps", "tracker")}
+    slim["obs"] = None
+    slim["env_state"] = None
+    tmp = pathlib.Path(str(dst) + ".tmp")
+    torch.save(slim, tmp)
+    tmp.replace(dst)
 
 
 def add_scores(policy_dir, scores: dict) -> None:

@@ -33,6 +33,7 @@ from flycns_sim.observation import split_observation
 
 from .bus import BusState, GateConfig, SampledGates, StoredGates, bus_step
 from .model import Critic, Policy
+from .precision import autocast
 
 P_BIO = (0.5544605, 0.4455395)  # paper §III-D; recomputable with scripts/connectome_prior
 METHODS = ("central", "full", "asym", "periodic", "flycns")
@@ -139,17 +140,24 @@ def kl_to_prior(u_bar: torch.Tensor, d_bar: torch.Tensor, p_bio, eps: float = 1e
 
 
 class ActorCritic:
-    """Policy + privileged critic; the one place that turns observations into actions."""
+    """Policy + privileged critic; the one place that turns observations into actions and values,
+    in the training precision (precision.py)."""
 
-    def __init__(self, policy: Policy, critic: Critic, comm: CommConfig):
-        self.policy, self.critic, self.comm = policy, critic, comm
+    def __init__(self, policy: Policy, critic: Critic, comm: CommConfig, precision: str = "fp32"):
+        self.policy, self.critic, self.comm, self.precision = policy, critic, comm, precision
+        autocast(precision)  # refuses an unknown precision here, not at the first step
 
     def act_mean(self, state, bus: BusState | None, gate_up, gate_down):
-        if self.policy.kind == "central":
-            return self.policy.central(state), None
-        limb_obs, global_obs = split_observation(state)
-        out = bus_step(self.policy.limb, self.policy.coordinator, limb_obs, global_obs, bus, gate_up, gate_down)
-        return out.action_mean, out
+        with autocast(self.precision):
+            if self.policy.kind == "central":
+                return self.policy.central(state), None
+            limb_obs, global_obs = split_observation(state)
+            out = bus_step(self.policy.limb, self.policy.coordinator, limb_obs, global_obs, bus, gate_up, gate_down)
+            return out.action_mean, out
+
+    def value(self, priv: torch.Tensor) -> torch.Tensor:
+        with autocast(self.precision):
+            return self.critic(priv)
 
 
 @torch.no_grad()
@@ -162,7 +170,7 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
     gcfg = ac.comm.gate_config(progress)
     modular = ac.policy.kind == "modular"
     T, N = cfg.unroll, obs["state"].shape[0]
-    buf = {k: [] for k in ("state", "priv", "action", "logp", "value", "reward", "done", "g_up", "g_down", "bus")}
+    buf = {k: [] for k in ("state", "priv", "action", "logp", "reward", "done", "g_up", "g_down", "bus")}
     ep_returns, ep_lengths = [], []
     bits_up = bits_down = 0.0
     p_sum = 0.0
@@ -191,17 +199,16 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
             bits_up += float(out.g_up.sum(-1).mean()) * 1028
             bits_down += float(out.g_down.sum(-1).mean()) * 1028
             bus = out.state
-        value = ac.critic(priv)
         obs, reward, done, info = env.step(action.numpy())
         env_reward = np.asarray(reward, dtype=np.float64)
         reward = torch.as_tensor(reward, dtype=torch.float32).clone()
         trunc = np.asarray(info["truncated"], dtype=bool)
         if trunc.any():  # bootstrap through time-limit ends from the pre-reset privileged obs
             fin = torch.from_numpy(info["final_privileged"][trunc])
-            reward[torch.from_numpy(trunc)] += cfg.gamma * ac.critic(fin)
+            reward[torch.from_numpy(trunc)] += cfg.gamma * ac.value(fin)
         done_t = torch.as_tensor(np.asarray(done, dtype=bool))
-        for k, v in (("state", state), ("priv", priv), ("action", action), ("logp", logp), ("value", value),
-                     ("reward", reward), ("done", done_t.float())):
+        for k, v in (("state", state), ("priv", priv), ("action", action), ("logp", logp), ("reward", reward),
+                     ("done", done_t.float())):
             buf[k].append(v)
         if modular and done_t.any():
             bus = bus.after_reset(done_t)
@@ -215,15 +222,18 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
                 ep_lengths.extend(tracker["len"][d].tolist())
                 tracker["ret"][d] = 0.0
                 tracker["len"][d] = 0
-    r = Rollout(**{k: torch.stack(buf[k]) for k in ("state", "priv", "action", "logp", "value", "reward", "done")})
+    stacked = {k: torch.stack(buf[k]) for k in ("state", "priv", "action", "logp", "reward", "done")}
+    # the critic does not act: one batched call after the unroll values every step and the last obs
+    priv_all = torch.cat([stacked["priv"].reshape(T * N, -1), torch.from_numpy(obs["privileged"])])
+    values = ac.value(priv_all)
+    r = Rollout(**stacked, value=values[: T * N].reshape(T, N))
     if modular:
         r.bus = BusState(*[torch.stack([getattr(b, f) for b in buf["bus"]]) for f in ("up_msg", "up_age", "down_msg", "down_age")])
         r.g_up, r.g_down = torch.stack(buf["g_up"]), torch.stack(buf["g_down"])
     r.p_min = gcfg.p_min
     r.stats = dict(bits_up=bits_up / T, bits_down=bits_down / T, mean_p=p_sum / T if p_sum else None,
                    ep_returns=ep_returns, ep_lengths=ep_lengths, reward=float(r.reward.mean()))
-    last_value = ac.critic(torch.from_numpy(obs["privileged"]))
-    return r, obs, bus, (episode_ids, steps), last_value
+    return r, obs, bus, (episode_ids, steps), values[T * N :]
 
 
 def compute_gae(r: Rollout, last_value: torch.Tensor, gamma: float, lam: float) -> None:
@@ -239,9 +249,11 @@ def compute_gae(r: Rollout, last_value: torch.Tensor, gamma: float, lam: float) 
     r.advantages, r.returns = adv, adv + r.value
 
 
-def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult: float, budget_t: float, p_min: float,
-               value_only: bool = False) -> tuple[torch.Tensor, dict]:
-    """The loss of one minibatch (flat tensors, leading dim M). Returns (loss, diagnostics)."""
+def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult, budget_t, p_min,
+               value_only: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The loss of one minibatch (flat tensors, leading dim M). Returns (loss, diagnostics as 0-d
+    tensors). lam_mult, budget_t and p_min are floats or 0-d tensors (ppo_update passes tensors,
+    so a compiled loss is not specialized to, and recompiled for, every new multiplier)."""
     policy, comm = ac.policy, ac.comm
     if policy.kind == "modular":
         bus = BusState(mb["up_msg"], mb["up_age"], mb["down_msg"], mb["down_age"])
@@ -262,7 +274,7 @@ def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult: float, budge
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ratio = (logp - mb["logp"]).exp()
     pg_loss = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
-    v_loss = 0.5 * (ac.critic(mb["priv"]) - mb["ret"]).pow(2).mean()
+    v_loss = 0.5 * (ac.value(mb["priv"]) - mb["ret"]).pow(2).mean()
     entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
     loss = cfg.value_coef * v_loss
     if not value_only:
@@ -270,8 +282,8 @@ def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult: float, budge
     with torch.no_grad():
         approx_kl = ((ratio - 1) - ratio.log()).mean()
         clipfrac = ((ratio - 1).abs() > cfg.clip).float().mean()
-    return loss, dict(pg=pg_loss.item(), v=v_loss.item(), cost_mb=cost.item(), kl_prior=kl.item(),
-                      approx_kl=approx_kl.item(), clipfrac=clipfrac.item())
+    diag = dict(pg=pg_loss, v=v_loss, cost_mb=cost, kl_prior=kl, approx_kl=approx_kl, clipfrac=clipfrac)
+    return loss, {k: v.detach() for k, v in diag.items()}
 
 
 def flatten_rollout(r: Rollout) -> dict:
@@ -284,17 +296,19 @@ def flatten_rollout(r: Rollout) -> dict:
 
 
 def ppo_update(ac: ActorCritic, opt: torch.optim.Optimizer, r: Rollout, cfg: PPOConfig, lam_mult: float,
-               budget_t: float, gen: torch.Generator, value_only: bool = False) -> dict:
-    """cfg.epochs passes of cfg.minibatches shuffled minibatches over the rollout."""
+               budget_t: float, gen: torch.Generator, value_only: bool = False, loss_fn=ppo_losses) -> dict:
+    """cfg.epochs passes of cfg.minibatches shuffled minibatches over the rollout. loss_fn is
+    ppo_losses or its torch.compile'd twin."""
     data = flatten_rollout(r)
     n = data["state"].shape[0]
     params = [p for g in opt.param_groups for p in g["params"]]
+    scalars = [torch.tensor(x, dtype=torch.float32) for x in (lam_mult, budget_t, r.p_min)]
     logs = []
     for _ in range(cfg.epochs):
         perm = torch.randperm(n, generator=gen)
         for idx in perm.chunk(cfg.minibatches):
             mb = {k: v[idx] for k, v in data.items()}
-            loss, diag = ppo_losses(ac, mb, cfg, lam_mult, budget_t, r.p_min, value_only)
+            loss, diag = loss_fn(ac, mb, cfg, *scalars, value_only)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
@@ -302,7 +316,7 @@ def ppo_update(ac: ActorCritic, opt: torch.optim.Optimizer, r: Rollout, cfg: PPO
             with torch.no_grad():
                 ac.policy.log_std.clamp_(cfg.min_log_std, cfg.max_log_std)
             logs.append(diag)
-    return {k: float(np.mean([d[k] for d in logs])) for k in logs[0]}
+    return {k: torch.stack([d[k] for d in logs]).mean().item() for k in logs[0]}
 
 
 def dual_ascent(lam: float, cost: float, budget_t: float, lr: float) -> float:

@@ -27,7 +27,8 @@ from .bus import BusState
 from .dagger import DaggerConfig, run_dagger
 from .gated_dagger import GatedDaggerConfig, run_gated_dagger
 from .model import Critic, Policy
-from .ppo import METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_update
+from .ppo import (METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_losses,
+                  ppo_update)
 
 
 @dataclass
@@ -47,10 +48,19 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     comm: CommConfig = field(default_factory=CommConfig)
     checkpoint_every_s: float = 120.0
-    torch_threads: int = 1  # rollout: the physics threads use the cores; two torch threads collapse then
-    update_threads: int = 1  # PPO update: 2 is ~1.7x faster on an idle machine, 10x slower when another process holds a core
+    # torch threads of the rollout's inference and of the update (physics and policy take turns, so
+    # both cores are free for each); on a machine where another process holds a core, 1 is faster
+    torch_threads: int = 2
+    update_threads: int = 2
     env_threads: int = 2
     noise_level: float = 1.0
+    precision: str = "bf16"  # fp32 | bf16 (precision.py): network forward passes of rollouts, updates and DAgger
+    compile_update: bool = True  # torch.compile the PPO loss (fuses the bus step's element-wise work; ~40 s once)
+    # learning curves: every eval_every iterations (0: never) the current policy is exported and
+    # scored (official mode, noise on) on eval_resets validation resets of eval_seed, into progress.csv
+    eval_every: int = 0
+    eval_resets: int = 4
+    eval_seed: int = 100
 
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
@@ -62,6 +72,7 @@ class TrainConfig:
         if "p_bio" in comm:
             comm["p_bio"] = tuple(comm["p_bio"])
         d["comm"] = CommConfig(**comm)
+        d.setdefault("precision", "fp32")  # runs saved before the switch trained in float32
         return TrainConfig(**d)
 
 
@@ -105,7 +116,8 @@ class Trainer:
         kind = "central" if cfg.method == "central" else "modular"
         self.policy = Policy(kind, cfg.ppo.init_std)
         self.critic = Critic()
-        self.ac = ActorCritic(self.policy, self.critic, cfg.comm)
+        self.ac = ActorCritic(self.policy, self.critic, cfg.comm, cfg.precision)
+        self.loss_fn = torch.compile(ppo_losses, dynamic=False) if cfg.compile_update else ppo_losses
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.env = (env_factory or (lambda: make_env(cfg)))()
         self.lam = self.lam_integral = cfg.comm.lambda_init
@@ -113,7 +125,8 @@ class Trainer:
         self.history: dict = dict(path="scratch", interactions_pretrain=0, wall_pretrain_s=0.0, parent=None)
         if cfg.init_checkpoint:
             self._warm_start(cfg.init_checkpoint)
-        self.opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.critic.parameters()), lr=cfg.ppo.lr)
+        self.opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.critic.parameters()), lr=cfg.ppo.lr,
+                                    fused=True)
         self.obs = self.env.reset()
         n = self.obs["state"].shape[0]
         self.bus = BusState.initial(n) if kind == "modular" else None
@@ -210,15 +223,16 @@ class Trainer:
     def total_iterations(self) -> int:
         return max(1, self.cfg.total_steps // self.steps_per_iter)
 
-    def pretrain_dagger(self) -> None:
+    def pretrain_dagger(self) -> dict:
         from .teacher import TeacherMLP
 
         if self.cfg.dagger_gates == "learned":
             info = run_gated_dagger(self.policy, self.env, TeacherMLP(), self.cfg.gated_dagger_cfg, self.cfg.comm,
-                                    self.gen, log=self.log, train_threads=self.cfg.update_threads)
+                                    self.gen, log=self.log, train_threads=self.cfg.update_threads,
+                                    precision=self.cfg.precision)
         else:
             info = run_dagger(self.policy, self.env, TeacherMLP(), self.cfg.dagger_cfg, self.gen, log=self.log,
-                              train_threads=self.cfg.update_threads)
+                              train_threads=self.cfg.update_threads, precision=self.cfg.precision)
         path = "gated-distill+ppo" if self.cfg.dagger_gates == "learned" else "distill+ppo"
         self.history.update(path=path, interactions_pretrain=info["interactions"], wall_pretrain_s=info["wall_s"])
         self.obs = self.env.reset()
@@ -226,6 +240,7 @@ class Trainer:
         self.ep_steps = self._initial_ep_steps(n)
         if self.bus is not None:
             self.bus = BusState.initial(n)
+        return info
 
     def iterate(self) -> dict:
         cfg = self.cfg
@@ -242,7 +257,7 @@ class Trainer:
         value_only = self.iteration < cfg.ppo.critic_warmup_iters
         torch.set_num_threads(cfg.update_threads)
         t_upd = time.time()
-        diag = ppo_update(self.ac, self.opt, r, cfg.ppo, self.lam, budget_t, self.gen, value_only)
+        diag = ppo_update(self.ac, self.opt, r, cfg.ppo, self.lam, budget_t, self.gen, value_only, self.loss_fn)
         t_upd = time.time() - t_upd
         torch.set_num_threads(cfg.torch_threads)
         self.policy.sync_normalizers()
@@ -265,6 +280,22 @@ class Trainer:
                    bits=round(r.stats["bits_up"] + r.stats["bits_down"], 1),
                    std=round(self.policy.log_std.detach().exp().mean().item(), 4), **{k: round(v, 5) for k, v in diag.items()})
         return row
+
+    def evaluate_now(self) -> float:
+        """Official S of the current policy on the validation resets (the exported artifacts, in process)."""
+        import tempfile
+
+        from .evaluator import evaluate_policy
+        from .export import export_policy
+        from .policy_io import manifest_from_checkpoint
+
+        ck = dict(config=asdict(self.cfg), iteration=self.iteration, env_steps=self.env_steps, wall=self.wall,
+                  lam=self.lam, history=self.history, policy=self.policy.state_dict())
+        with tempfile.TemporaryDirectory() as d:
+            export_policy(self.policy, d, manifest_from_checkpoint(ck))
+            scores = evaluate_policy(d, modes=("official",), num_resets=self.cfg.eval_resets, seed=self.cfg.eval_seed)
+        torch.set_num_threads(self.cfg.torch_threads)  # the evaluator runs on one thread
+        return float(scores["official"]["S"])
 
     def request_stop(self) -> None:
         """Stop after the current iteration, with a checkpoint (exact resume needs its boundary);
@@ -289,6 +320,9 @@ class Trainer:
         try:
             while self.iteration < self.total_iterations and not self.stop_requested:
                 row = self.iterate()
+                if self.cfg.eval_every:
+                    due = self.iteration % self.cfg.eval_every == 0 or self.iteration == self.total_iterations
+                    row["eval_S"] = round(self.evaluate_now(), 4) if due else ""
                 if writer is None:
                     writer = csv.DictWriter(f, fieldnames=list(row))
                     if f.tell() == 0:
