@@ -1,22 +1,23 @@
 """The public Playground Go1 policy must walk in this environment as it does in Playground."""
-import pathlib
 
 import pytest
 
 from flycns_sim.evaluation import evaluate
-from flycns_sim.oracle import default_oracle_path
-
-ORACLE = default_oracle_path(pathlib.Path(__file__).resolve().parents[2])
+from flycns_sim.oracle import ORACLE_PATH, OnnxPolicy, oracle_path
 
 
 @pytest.fixture(scope="module")
 def oracle():
-    if not ORACLE.is_file():
-        pytest.skip(f"oracle policy not found at {ORACLE} (shared/ must sit beside the checkout)")
-    pytest.importorskip("onnxruntime")
-    from flycns_sim.oracle import OnnxPolicy
+    return OnnxPolicy(oracle_path())
 
-    return OnnxPolicy(ORACLE)
+
+def test_an_altered_oracle_file_is_named_not_used(tmp_path):
+    bad = tmp_path / "go1_policy.onnx"
+    bad.write_bytes(ORACLE_PATH.read_bytes()[:-1] + b"\0")
+    with pytest.raises(ValueError, match="is not the published policy's"):
+        oracle_path(bad)
+    with pytest.raises(FileNotFoundError, match="policy is missing"):
+        oracle_path(tmp_path / "nowhere.onnx")
 
 
 @pytest.mark.parametrize("mode,min_score", [("official", 0.92), ("scripted", 0.86)])

@@ -50,7 +50,7 @@ def _torch():
     import torch  # deferred: flycns_bridge imports without torch for the codec and bus tools
 
     # Batch-1 calls of small networks gain nothing from intra-op threads, and two threads
-    # collapse (about 10x slower) as soon as another process holds a core (TOOLCHAIN.md).
+    # collapse (about 10x slower) as soon as another process holds a core (docs/toolchain.md).
     # Every artifact call runs under inference_mode rather than no_grad: it also skips the
     # autograd dispatch layer, about a tenth of a batch-1 call (same kernels, same numbers).
     if torch.get_num_threads() != 1:

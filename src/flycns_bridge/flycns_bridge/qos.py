@@ -9,7 +9,7 @@ Profile names, selectable per node (parameter `qos`) or per topic (`qos_override
 A throttle is not expressible in rclpy QoS: Fast DDS reads it from an XML profile file named by
 FASTRTPS_DEFAULT_PROFILES_FILE, and its writers must publish asynchronously. `throttle_env`
 writes that file for the throttled topics of one process and returns the environment to start
-that process with (see TOOLCHAIN.md: the profile name is the ROS topic name).
+that process with (see docs/toolchain.md: the profile name is the ROS topic name).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from xml.sax.saxutils import escape
 
 DEFAULT_PROFILE = "reliable"
 # A period short enough that a 20 ms control step sees a smooth rate, long enough that one
-# period's allowance still holds a whole packet plus RTPS overhead (TOOLCHAIN.md). The flow
+# period's allowance still holds a whole packet plus RTPS overhead (docs/toolchain.md). The flow
 # controller counts every delivery, and a packet goes to each of its readers (receiver, bus,
 # recorder), so one period must hold several copies of a ~250-byte RTPS sample.
 THROTTLE_PERIOD_MS = 100

@@ -52,7 +52,7 @@ class PPOConfig:
     value_coef: float = 1.0
     entropy_coef: float = 0.0  # > 0 pushes the std up; with the reward clipped at 0 that kills learning
     max_grad_norm: float = 1.0
-    init_std: float = 0.25  # scratch: 0.25 still gives a reward signal, >= 0.45 does not (TOOLCHAIN)
+    init_std: float = 0.25  # scratch: 0.25 still gives a reward signal, >= 0.45 does not (docs/toolchain.md)
     min_log_std: float = math.log(0.03)
     max_log_std: float = math.log(0.6)
     critic_warmup_iters: int = 0  # value-only iterations first (after DAgger the critic is untrained)

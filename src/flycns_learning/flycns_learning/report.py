@@ -1,4 +1,4 @@
-"""Shipped policies side by side with the paper's tables (../shared/reference/flycns_paper_results.csv).
+"""Shipped policies side by side with the paper's Table I (data/flycns_paper_results.csv).
 
 Each policy folder is evaluated in-process (flycns_learning.evaluator, the graph-exact
 controller) under the paper's protocol: 8 resets x 1000 steps, official and
@@ -71,8 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("policies", nargs="*", type=pathlib.Path, help="policy folders (default: all shipped)")
-    ap.add_argument("--paper", type=pathlib.Path, default=root.parent / "shared" / "reference" /
-                    "flycns_paper_results.csv")
+    ap.add_argument("--paper", type=pathlib.Path, default=root / "data" / "flycns_paper_results.csv")
     ap.add_argument("--no-noise", action="store_true")
     ap.add_argument("--resets", type=int, default=8)
     ap.add_argument("--steps", type=int, default=1000)

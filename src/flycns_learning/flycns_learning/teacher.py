@@ -16,7 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-DEFAULT_ONNX = pathlib.Path(__file__).resolve().parents[3].parent / "shared" / "oracles" / "playground_go1_policy.onnx"
+from flycns_sim.oracle import oracle_path
+
 
 
 def _varint(b: bytes, i: int) -> tuple[int, int]:
@@ -73,9 +74,10 @@ def read_onnx_initializers(path: str | pathlib.Path) -> dict[str, np.ndarray]:
 class TeacherMLP(nn.Module):
     """Batched torch copy of the Playground Go1 actor; forward(state (B,48)) -> action (B,12)."""
 
-    def __init__(self, path: str | pathlib.Path = DEFAULT_ONNX):
+    def __init__(self, path: str | pathlib.Path | None = None):
+        """path: an ONNX file of the same graph; None: the shipped Playground policy, hash-checked."""
         super().__init__()
-        t = read_onnx_initializers(path)
+        t = read_onnx_initializers(oracle_path() if path is None else path)
         self.register_buffer("mean", torch.from_numpy(t["mlp_1/sub/ReadVariableOp:0"]))
         self.register_buffer("inv_std", torch.from_numpy(t["ConstantFolding/mlp_1/truediv_recip:0"]))
         self.layers = nn.ModuleList()
@@ -97,10 +99,11 @@ class TeacherMLP(nn.Module):
         return torch.tanh(x[..., :12])
 
 
-def check_against_onnxruntime(path: str | pathlib.Path = DEFAULT_ONNX, n: int = 16) -> float:
+def check_against_onnxruntime(path: str | pathlib.Path | None = None, n: int = 16) -> float:
     """Max |difference| between TeacherMLP and onnxruntime over n random observations."""
     import onnxruntime as ort
 
+    path = oracle_path() if path is None else path
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(n, 48)).astype(np.float32)

@@ -9,12 +9,22 @@ import pathlib
 
 import numpy as np
 
-ORACLE_FILE = "playground_go1_policy.onnx"
+ORACLE_PATH = pathlib.Path(__file__).resolve().parents[3] / "third_party" / "playground_go1_policy" / "go1_policy.onnx"
+ORACLE_SHA256 = "386cde6a1eac679e2f2a313ade2b395d9f26905b151ee3b019c2c4163d49b6f2"
 
 
-def default_oracle_path(repo_root: pathlib.Path) -> pathlib.Path:
-    """Where the oracle lives: shared/oracles/ beside the repository checkout."""
-    return repo_root.parent / "shared" / "oracles" / ORACLE_FILE
+def oracle_path(path: str | pathlib.Path = ORACLE_PATH) -> pathlib.Path:
+    """The public Playground Go1 policy shipped in third_party/ (see its README), checked against
+    its published sha256: a missing or altered file is named, never silently used."""
+    import hashlib
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: the Playground Go1 policy is missing (third_party/playground_go1_policy/)")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    if digest != ORACLE_SHA256:
+        raise ValueError(f"{path}: sha256 {digest} is not the published policy's {ORACLE_SHA256}")
+    return path
 
 
 class OnnxPolicy:
