@@ -50,18 +50,6 @@ def update_cache(cache, age, msg, g):
     return new_cache, new_age
 
 
-def reset_where(cache, age, done):
-    """Put the rows with done=True back to the episode-start state (in place; numpy or torch)."""
-    if isinstance(cache, np.ndarray):
-        done = np.asarray(done, dtype=bool)
-        cache[done] = 0.0
-        age[done] = AGE_CAP
-        return cache, age
-    cache[done] = 0.0
-    age[done] = AGE_CAP
-    return cache, age
-
-
 def encode_age(age):
     """Network input for an age in steps: min(age, AGE_CAP) / AGE_CAP (numpy or torch)."""
     if isinstance(age, np.ndarray):

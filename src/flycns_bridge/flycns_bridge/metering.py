@@ -31,10 +31,6 @@ class StepStats:
     refused_over_budget: int = 0
     missed_deadline: int = 0
 
-    @property
-    def total_bits(self) -> int:
-        return self.bits[0] + self.bits[1]
-
 
 @dataclass
 class Totals:

@@ -43,9 +43,6 @@ class GateConfig:
     rate_up: float = 1.0  # periodic only
     rate_down: float = 1.0  # periodic only
 
-    def to_dict(self) -> dict:
-        return dict(mode=self.mode, p_min=self.p_min, seed=self.seed, rate_up=self.rate_up, rate_down=self.rate_down)
-
 
 @dataclass
 class BusState:
@@ -71,9 +68,6 @@ class BusState:
         msg = lambda t: torch.where(rows[..., None], torch.zeros((), dtype=t.dtype), t)
         age = lambda t: torch.where(rows, torch.tensor(AGE_CAP, dtype=t.dtype), t)
         return BusState(msg(self.up_msg), age(self.up_age), msg(self.down_msg), age(self.down_age))
-
-    def detached(self) -> "BusState":
-        return BusState(self.up_msg.detach(), self.up_age.detach(), self.down_msg.detach(), self.down_age.detach())
 
     def index(self, idx) -> "BusState":
         return BusState(self.up_msg[idx], self.up_age[idx], self.down_msg[idx], self.down_age[idx])
