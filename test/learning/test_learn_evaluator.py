@@ -3,7 +3,8 @@ import numpy as np
 import torch
 
 from flycns_bridge.bus_spec import Direction
-from flycns_learning.bus import BusState, GateConfig, SampledGates, bus_step
+from flycns_bridge.gating import GateMode, GateSpec
+from flycns_learning.bus import BusState, SampledGates, bus_step
 from flycns_learning.evaluator import load_controller
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
@@ -25,7 +26,7 @@ def test_loaded_artifacts_with_bridge_gates_match_the_training_modules(tmp_path)
     ids = np.array([10, 11, 12, 13, 14])
     ctrl.reset(ids)
     bus = BusState.initial(n)
-    cfg = GateConfig(**gates)
+    cfg = GateSpec(GateMode(gates["mode"]), gates["p_min"], gates["seed"])
     sent = []
     for t in range(6):
         state = torch.randn(n, 48)

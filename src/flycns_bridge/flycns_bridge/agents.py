@@ -11,39 +11,13 @@ The agents take the exported TorchScript modules and a `GateSpec`; they know not
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from . import gating, message_cache
+from . import message_cache
 from .bus_spec import JOINTS_PER_LIMB, NUM_LIMBS, PAYLOAD_FLOATS, Direction
-
-
-@dataclass(frozen=True)
-class GateSpec:
-    """How one direction's gates decide (see gating.gate_decision)."""
-
-    mode: gating.GateMode
-    p_min: float = 0.0
-    seed: int = 0
-    rate: float = 1.0  # PERIODIC only
-
-    def decide(self, logit: np.ndarray | None, episode: int, step: int, limbs: np.ndarray,
-               direction: Direction) -> tuple[np.ndarray, np.ndarray]:
-        """Send decisions and effective probabilities for `limbs` (1-D) at one step."""
-        g, p = gating.gate_decision(
-            self.mode,
-            None if logit is None else np.asarray(logit, dtype=np.float64).reshape(1, -1),
-            p_min=self.p_min,
-            seed=self.seed,
-            episode_ids=np.array([episode]),
-            steps=np.array([step]),
-            direction=int(direction),
-            rate=self.rate,
-            limbs=limbs,
-        )
-        return g.reshape(-1), p.reshape(-1)
+from .gating import GateSpec
 
 
 def _torch():

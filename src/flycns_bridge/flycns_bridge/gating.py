@@ -23,6 +23,7 @@ torch tensors (training needs gradients through them), using the same formula.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -142,3 +143,27 @@ def bernoulli_log_prob(g, p, eps: float = 1e-6):
 def bits(g) -> np.ndarray:
     """Logical bits sent in one step in one direction: 1028 * (number of packets), per batch row."""
     return BITS_PER_PACKET * np.asarray(g, dtype=np.int64).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class GateSpec:
+    """How one direction's gates decide: the mode, the curriculum floor, the draws' seed and the
+    periodic rate. Training, the evaluator and the nodes all decide through it."""
+
+    mode: GateMode
+    p_min: float = 0.0
+    seed: int = 0
+    rate: float = 1.0  # PERIODIC only
+
+    def decide_batch(self, logit: np.ndarray | None, episode_ids, steps, direction: int, limbs=None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """gate_decision for a batch: logit (B, L) or None, episode_ids and steps (B,)."""
+        return gate_decision(self.mode, logit, p_min=self.p_min, seed=self.seed, episode_ids=episode_ids, steps=steps,
+                             direction=int(direction), rate=self.rate, limbs=limbs)
+
+    def decide(self, logit: np.ndarray | None, episode: int, step: int, limbs: np.ndarray,
+               direction: Direction) -> tuple[np.ndarray, np.ndarray]:
+        """Send decisions and effective probabilities for `limbs` (1-D) at one step of one episode."""
+        g, p = self.decide_batch(None if logit is None else np.asarray(logit, dtype=np.float64).reshape(1, -1),
+                                 np.array([episode]), np.array([step]), direction, limbs)
+        return g.reshape(-1), p.reshape(-1)

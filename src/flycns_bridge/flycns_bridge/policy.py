@@ -11,11 +11,10 @@ import pathlib
 from dataclasses import dataclass
 from typing import Any
 
-from .agents import CentralAgent, CoordinatorAgent, GateSpec, LimbAgent
-from .gating import GateMode
+from .agents import CentralAgent, CoordinatorAgent, LimbAgent
+from .gating import GateMode, GateSpec
+from .methods import METHODS
 
-MODULAR_METHODS = ("full", "asym", "periodic", "flycns")
-METHODS = ("central",) + MODULAR_METHODS
 
 
 class PolicyError(RuntimeError):
@@ -34,7 +33,7 @@ class Policy:
 
     @property
     def modular(self) -> bool:
-        return self.method != "central"
+        return METHODS[self.method].modular
 
     def load_module(self, name: str) -> Any:
         """torch.jit.load one artifact of the folder ("limb.pt", "coordinator.pt", "central.pt")."""
@@ -72,7 +71,7 @@ def _gate_specs(manifest: dict, method: str, where: pathlib.Path) -> tuple[GateS
     gate = manifest.get("gates", {})
     if not isinstance(gate, dict):
         raise PolicyError(f"{where}: 'gates' must be an object, got {type(gate).__name__}")
-    mode = gate.get("mode", "full" if method in ("full", "central") else None)
+    mode = gate.get("mode", "full" if METHODS[method].gate_mode is GateMode.FULL else None)
     try:
         mode = GateMode(mode)
     except ValueError:

@@ -33,16 +33,6 @@ from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS, Direction
 from flycns_bridge.message_cache import AGE_CAP, update_cache
 
 
-@dataclass
-class GateConfig:
-    """How gates are decided. mode: full | stochastic | deterministic | periodic (gating.GateMode)."""
-
-    mode: str = "full"
-    p_min: float = 0.0
-    seed: int = 0
-    rate_up: float = 1.0  # periodic only
-    rate_down: float = 1.0  # periodic only
-
 
 @dataclass
 class BusState:
@@ -77,17 +67,13 @@ GateFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 class SampledGates:
-    """Draw gates for one direction from gating.gate_decision (counter-based in stochastic mode)."""
+    """Draw one direction's gates as its GateSpec decides (counter-based in stochastic mode)."""
 
-    def __init__(self, cfg: GateConfig, direction: Direction, episode_ids: np.ndarray, steps: np.ndarray):
-        self.cfg, self.direction, self.episode_ids, self.steps = cfg, direction, episode_ids, steps
+    def __init__(self, spec: gating.GateSpec, direction: Direction, episode_ids: np.ndarray, steps: np.ndarray):
+        self.spec, self.direction, self.episode_ids, self.steps = spec, direction, episode_ids, steps
 
     def __call__(self, logits: torch.Tensor) -> torch.Tensor:
-        rate = self.cfg.rate_up if self.direction == Direction.ASCENDING else self.cfg.rate_down
-        g, _ = gating.gate_decision(
-            self.cfg.mode, logits.detach().double().numpy(), p_min=self.cfg.p_min, seed=self.cfg.seed,
-            episode_ids=self.episode_ids, steps=self.steps, direction=self.direction, rate=rate,
-        )
+        g, _ = self.spec.decide_batch(logits.detach().double().numpy(), self.episode_ids, self.steps, self.direction)
         return torch.from_numpy(g.astype(np.float32))
 
 

@@ -7,11 +7,13 @@ PROVENANCE of the default: the paper reports p_bio = (0.5544605, 0.4455395) for 
 leg sensory groups -> 16 ascending super-clusters) and W_down (16 x 3, descending super-clusters
 -> leg motor groups) extracted from the BANC connectome with a frozen type-balanced protocol.
 The matrices themselves are not published with the paper, so the value is shipped as given
-(flycns_learning.ppo.P_BIO) and scripts/connectome_prior recomputes it from CSV matrices.
+(P_BIO) and scripts/connectome_prior recomputes it from CSV matrices.
 """
 from __future__ import annotations
 
 import numpy as np
+
+P_BIO = (0.5544605, 0.4455395)  # (ascending, descending), paper §III-D
 
 
 def effective_rank(w: np.ndarray) -> float:

@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from flycns_bridge.bus_spec import Direction
+from flycns_bridge.gating import GateMode, GateSpec
 
-from .bus import BusState, GateConfig, SampledGates, bus_step
+from .bus import BusState, SampledGates, bus_step
 from .model import Policy
 from .precision import autocast
 from flycns_sim.observation import split_observation
@@ -38,7 +39,7 @@ def student_mean(policy: Policy, state: torch.Tensor) -> torch.Tensor:
         return policy.central(state)
     b = state.shape[0]
     limb_obs, global_obs = split_observation(state)
-    full = SampledGates(GateConfig("full"), Direction.ASCENDING, np.zeros(b), np.zeros(b))
+    full = SampledGates(GateSpec(GateMode.FULL), Direction.ASCENDING, np.zeros(b), np.zeros(b))
     return bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, BusState.initial(b), full, full).action_mean
 
 

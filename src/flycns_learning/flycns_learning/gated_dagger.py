@@ -26,9 +26,12 @@ import torch
 
 from flycns_bridge import gating
 from flycns_bridge.bus_spec import Direction
+from flycns_bridge.gating import GateMode, GateSpec
+from flycns_bridge.methods import method as method_spec
 
-from .bus import BusState, GateConfig, SampledGates, StoredGates, StraightThroughGates, bus_step
+from .bus import BusState, SampledGates, StoredGates, StraightThroughGates, bus_step
 from .model import Policy
+from .curriculum import linear_decay, working_budget
 from .ppo import CommConfig, kl_to_prior
 from .precision import autocast
 from flycns_sim.observation import split_observation
@@ -45,9 +48,7 @@ class GatedDaggerConfig:
     anneal: float = 0.0  # fraction of the iterations over which B_t falls from 1 to B (0: B from the start)
 
     def working_budget(self, it: int, budget: float) -> float:
-        if self.anneal <= 0:
-            return budget
-        return budget + (1.0 - budget) * max(0.0, 1.0 - it / (self.anneal * self.iterations))
+        return working_budget(budget, linear_decay(it / self.iterations, 0.0, self.anneal))
 
 
 @dataclass
@@ -69,23 +70,24 @@ def _uniforms(seed: int, ep, direction: Direction) -> torch.Tensor:
     return torch.from_numpy(gating.gate_uniforms(seed, ep[0], ep[1], int(direction)).astype(np.float32))
 
 
-def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: GateConfig, steps: int, drive_teacher: bool,
+def _collect(policy: Policy, env, teacher, obs, bus: BusState, ep, gates: tuple[GateSpec, GateSpec], steps: int,
+             drive_teacher: bool,
              precision: str):
     start, sent = bus, 0.0
     rows = {k: [] for k in ("state", "label", "done", "u_up", "u_down", "g_up", "g_down")}
     for _ in range(steps):
         s = torch.from_numpy(obs["state"])
         limb_obs, global_obs = split_observation(s)
-        up = SampledGates(gates, Direction.ASCENDING, *ep)
-        down = SampledGates(gates, Direction.DESCENDING, *ep)
+        up = SampledGates(gates[0], Direction.ASCENDING, *ep)
+        down = SampledGates(gates[1], Direction.DESCENDING, *ep)
         with autocast(precision):
             out = bus_step(policy.limb, policy.coordinator, limb_obs, global_obs, bus, up, down)
         target = teacher(s)
         sent += float(torch.cat([out.g_up, out.g_down], -1).mean())
         rows["state"].append(s)
         rows["label"].append(target)
-        rows["u_up"].append(_uniforms(gates.seed, ep, Direction.ASCENDING))
-        rows["u_down"].append(_uniforms(gates.seed, ep, Direction.DESCENDING))
+        rows["u_up"].append(_uniforms(gates[0].seed, ep, Direction.ASCENDING))
+        rows["u_down"].append(_uniforms(gates[1].seed, ep, Direction.DESCENDING))
         rows["g_up"].append(out.g_up)
         rows["g_down"].append(out.g_down)
         obs, _, done, info = env.step((target if drive_teacher else out.action_mean).numpy())
@@ -120,11 +122,13 @@ def unroll(policy: Policy, state, up, down, done, start: BusState, learned: bool
 
 def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm: CommConfig, gen: torch.Generator,
                      log=print, train_threads: int = 1, precision: str = "fp32") -> dict:
-    assert policy.kind == "modular" and comm.method in ("asym", "flycns", "periodic"), "gated DAgger needs a gated method"
+    spec = method_spec(comm.method)
+    if not spec.modular or spec.gate_mode is GateMode.FULL:
+        raise ValueError(f"gated DAgger needs a gated method, not {comm.method!r}")
     learned = comm.learned_gates
     params = [p for n, p in policy.named_parameters() if n != "log_std"]
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    gates = GateConfig("stochastic", p_min=0.0, seed=comm.gate_seed) if learned else comm.gate_config(1.0)
+    gates = (GateSpec(GateMode.STOCHASTIC, 0.0, comm.gate_seed),) * 2 if learned else comm.gate_specs(1.0)
     obs = env.reset()
     n_env = obs["state"].shape[0]
     bus = BusState.initial(n_env)

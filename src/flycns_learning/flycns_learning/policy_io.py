@@ -6,16 +6,18 @@ import pathlib
 
 import torch
 
+from flycns_bridge.methods import method as method_spec
+
 from .export import export_policy
 from .model import Policy
-from .ppo import P_BIO
+from .connectome import P_BIO
 from .train import TrainConfig
 
 
 def policy_from_checkpoint(path: str | pathlib.Path) -> tuple[Policy, dict]:
     ck = torch.load(path, weights_only=False)
     cfg = TrainConfig.from_dict(ck["config"])
-    policy = Policy("central" if cfg.method == "central" else "modular", cfg.ppo.init_std)
+    policy = Policy("modular" if method_spec(cfg.method).modular else "central", cfg.ppo.init_std)
     policy.load_state_dict(ck["policy"])
     policy.sync_normalizers()
     return policy, ck
@@ -25,8 +27,8 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
     cfg = TrainConfig.from_dict(ck["config"])
     comm = cfg.comm
     progress = ck["iteration"] / max(1, cfg.total_steps // (cfg.ppo.num_envs * cfg.ppo.unroll))
-    gcfg = comm.gate_config(min(progress, 1.0))
-    mode = gate_mode or ("full" if cfg.method in ("central", "full") else gcfg.mode)
+    spec, _ = comm.gate_specs(min(progress, 1.0))
+    mode = gate_mode or spec.mode.value
     h = ck.get("history", {})
     return dict(
         method=cfg.method, budget=cfg.budget, seed=cfg.seed,
@@ -34,9 +36,9 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
                        total=ck["env_steps"] + h.get("interactions_pretrain", 0)),
         training_path=h.get("path", "scratch"), parent_checkpoint=h.get("parent"),
         wall_time_s=dict(ppo=round(ck["wall"], 1), pretrain=round(h.get("wall_pretrain_s", 0.0), 1)),
-        p_bio=list(comm.p_bio) if cfg.method == "flycns" else None, p_bio_default=list(P_BIO),
+        p_bio=list(comm.p_bio) if method_spec(cfg.method).prior_beta else None, p_bio_default=list(P_BIO),
         prior_beta=comm.prior_beta, lambda_final=ck["lam"],
-        gates=dict(mode=mode, seed=comm.gate_seed, p_min=gcfg.p_min if mode == "stochastic" else (1.0 if mode == "full" else 0.0),
+        gates=dict(mode=mode, seed=comm.gate_seed, p_min=spec.p_min if mode == "stochastic" else (1.0 if mode == "full" else 0.0),
                    rate_up=comm.rate_up, rate_down=comm.rate_down,
                    periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends"),
         curriculum=dict(anneal_start=comm.anneal_start, anneal_end=comm.anneal_end,

@@ -28,15 +28,16 @@ import numpy as np
 import torch
 
 from flycns_bridge import gating
-from flycns_bridge.bus_spec import Direction
+from flycns_bridge.bus_spec import BITS_PER_PACKET, Direction
+from flycns_bridge.methods import method as method_spec
 from flycns_sim.observation import split_observation
 
-from .bus import BusState, GateConfig, SampledGates, StoredGates, bus_step
+from .bus import BusState, SampledGates, StoredGates, bus_step
+from .connectome import P_BIO
+from .curriculum import linear_decay, working_budget
 from .model import Critic, Policy
 from .precision import autocast
 
-P_BIO = (0.5544605, 0.4455395)  # paper §III-D; recomputable with scripts/connectome_prior
-METHODS = ("central", "full", "asym", "periodic", "flycns")
 
 
 @dataclass
@@ -60,7 +61,7 @@ class PPOConfig:
 
 @dataclass
 class CommConfig:
-    """What crosses the bus and what it costs. method in METHODS."""
+    """What crosses the bus and what it costs. method: a name of flycns_bridge.methods.METHODS."""
 
     method: str = "full"
     budget: float = 1.0  # B as a fraction of FULL_BITS_PER_STEP
@@ -80,25 +81,21 @@ class CommConfig:
 
     @property
     def learned_gates(self) -> bool:
-        return self.method in ("asym", "flycns")
+        return method_spec(self.method).learned_gates
 
     def p_min(self, progress: float) -> float:
         if not self.learned_gates:
             return 1.0
-        if self.anneal_end <= self.anneal_start:  # no curriculum: the gates are free from the start
-            return 0.0
-        if progress <= self.anneal_start:
-            return 1.0
-        x = (progress - self.anneal_start) / max(self.anneal_end - self.anneal_start, 1e-9)
-        return float(max(0.0, 1.0 - x))
+        return linear_decay(progress, self.anneal_start, self.anneal_end)
 
     def working_budget(self, progress: float) -> float:
-        return self.budget + (1.0 - self.budget) * self.p_min(progress)
+        return working_budget(self.budget, self.p_min(progress))
 
-    def gate_config(self, progress: float) -> GateConfig:
-        mode = {"full": "full", "periodic": "periodic"}.get(self.method, "stochastic")
-        return GateConfig(mode=mode, p_min=self.p_min(progress), seed=self.gate_seed,
-                          rate_up=self.rate_up, rate_down=self.rate_down)
+    def gate_specs(self, progress: float) -> tuple[gating.GateSpec, gating.GateSpec]:
+        """How the ascending and the descending gates decide at this point of the run."""
+        mode, p_min = method_spec(self.method).gate_mode, self.p_min(progress)
+        return (gating.GateSpec(mode, p_min, self.gate_seed, self.rate_up),
+                gating.GateSpec(mode, p_min, self.gate_seed, self.rate_down))
 
 
 @dataclass
@@ -167,7 +164,7 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
 
     tracker: {"ret": (N,), "len": (N,)} running undiscounted episode returns/lengths (updated in place).
     """
-    gcfg = ac.comm.gate_config(progress)
+    spec_up, spec_down = ac.comm.gate_specs(progress)
     modular = ac.policy.kind == "modular"
     T, N = cfg.unroll, obs["state"].shape[0]
     buf = {k: [] for k in ("state", "priv", "action", "logp", "reward", "done", "g_up", "g_down", "bus")}
@@ -181,8 +178,8 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
         priv = torch.from_numpy(obs["privileged"])
         if modular:
             buf["bus"].append(bus)
-            up = SampledGates(gcfg, Direction.ASCENDING, episode_ids, steps)
-            down = SampledGates(gcfg, Direction.DESCENDING, episode_ids, steps)
+            up = SampledGates(spec_up, Direction.ASCENDING, episode_ids, steps)
+            down = SampledGates(spec_down, Direction.DESCENDING, episode_ids, steps)
             mean, out = ac.act_mean(state, bus, up, down)
         else:
             mean, out = ac.act_mean(state, None, None, None)
@@ -191,13 +188,13 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
         logp = gaussian_log_prob(action, mean, log_std)
         if modular:
             if ac.comm.learned_gates:
-                lp, p_up, p_down = gate_log_prob(out.g_up, out.g_down, out.logit_up, out.logit_down, gcfg.p_min)
+                lp, p_up, p_down = gate_log_prob(out.g_up, out.g_down, out.logit_up, out.logit_down, spec_up.p_min)
                 logp = logp + lp
                 p_sum += float(torch.cat([p_up, p_down], -1).mean())
             buf["g_up"].append(out.g_up)
             buf["g_down"].append(out.g_down)
-            bits_up += float(out.g_up.sum(-1).mean()) * 1028
-            bits_down += float(out.g_down.sum(-1).mean()) * 1028
+            bits_up += float(out.g_up.sum(-1).mean()) * BITS_PER_PACKET
+            bits_down += float(out.g_down.sum(-1).mean()) * BITS_PER_PACKET
             bus = out.state
         obs, reward, done, info = env.step(action.numpy())
         env_reward = np.asarray(reward, dtype=np.float64)
@@ -230,7 +227,7 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
     if modular:
         r.bus = BusState(*[torch.stack([getattr(b, f) for b in buf["bus"]]) for f in ("up_msg", "up_age", "down_msg", "down_age")])
         r.g_up, r.g_down = torch.stack(buf["g_up"]), torch.stack(buf["g_down"])
-    r.p_min = gcfg.p_min
+    r.p_min = spec_up.p_min
     r.stats = dict(bits_up=bits_up / T, bits_down=bits_down / T, mean_p=p_sum / T if p_sum else None,
                    ep_returns=ep_returns, ep_lengths=ep_lengths, reward=float(r.reward.mean()))
     return r, obs, bus, (episode_ids, steps), values[T * N :]

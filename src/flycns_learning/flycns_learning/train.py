@@ -21,13 +21,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
+from flycns_bridge.bus_spec import FULL_BITS_PER_DIRECTION, FULL_BITS_PER_STEP
+from flycns_bridge.methods import method as method_spec
 
 from .bus import BusState
 from .dagger import DaggerConfig, run_dagger
 from .gated_dagger import GatedDaggerConfig, run_gated_dagger
 from .model import Critic, Policy
-from .ppo import (METHODS, ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_losses,
+from .ppo import (ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_losses,
                   ppo_update)
 
 
@@ -78,9 +79,8 @@ class TrainConfig:
 
 def default_config(method: str, budget: float = 1.0, **kw) -> TrainConfig:
     """Per-method defaults (the choices documented in policies/README.md)."""
-    assert method in METHODS, method
-    comm = CommConfig(method=method, budget=budget if method in ("asym", "flycns") else 1.0,
-                      prior_beta=0.01 if method == "flycns" else 0.0)
+    spec = method_spec(method)
+    comm = CommConfig(method=method, budget=budget if spec.learned_gates else 1.0, prior_beta=spec.prior_beta)
     cfg = TrainConfig(method=method, budget=comm.budget, comm=comm, **kw)
     return cfg
 
@@ -113,7 +113,7 @@ class Trainer:
         self.cfg, self.log = cfg, log
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        kind = "central" if cfg.method == "central" else "modular"
+        kind = "modular" if method_spec(cfg.method).modular else "central"
         self.policy = Policy(kind, cfg.ppo.init_std)
         self.critic = Critic()
         self.ac = ActorCritic(self.policy, self.critic, cfg.comm, cfg.precision)
@@ -132,6 +132,12 @@ class Trainer:
         self.bus = BusState.initial(n) if kind == "modular" else None
         self.ep_steps = self._initial_ep_steps(n)
         self.out = pathlib.Path(cfg.out_dir)
+        if cfg.eval_every:
+            # imported now, not at the first evaluation: a long run must not mix these modules with
+            # ones edited on disk since it started (an import error an hour in loses the work)
+            import flycns_sim.evaluation  # noqa: F401
+
+            from . import evaluator, export, policy_io  # noqa: F401
         self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
 
     def _initial_ep_steps(self, n):
@@ -147,7 +153,7 @@ class Trainer:
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
         parent_method = ck.get("config", {}).get("method")
-        if self.cfg.comm.learned_gates and parent_method not in ("asym", "flycns"):
+        if self.cfg.comm.learned_gates and not (parent_method and method_spec(parent_method).learned_gates):
             # Routers untrained in the parent (FULL): start them AT the budget. Under the curriculum
             # the working budget B_t = B + (1-B) p_min is met exactly when sigmoid(logit) = B, so the
             # constraint holds from the first step and lambda need not wind up (starting at
@@ -276,7 +282,8 @@ class Trainer:
                    learner_sps=round(r.reward.numel() * cfg.ppo.epochs / t_upd),
                    reward=round(r.stats["reward"], 5), ep_return=round(float(np.mean(rets)), 3) if rets else "",
                    lam=round(self.lam, 5), p_min=round(r.p_min, 4), budget_t=round(budget_t, 4), cost=round(cost, 4),
-                   send_up=round(r.stats["bits_up"] / 4112, 4), send_down=round(r.stats["bits_down"] / 4112, 4),
+                   send_up=round(r.stats["bits_up"] / FULL_BITS_PER_DIRECTION, 4),
+                   send_down=round(r.stats["bits_down"] / FULL_BITS_PER_DIRECTION, 4),
                    bits=round(r.stats["bits_up"] + r.stats["bits_down"], 1),
                    std=round(self.policy.log_std.detach().exp().mean().item(), 4), **{k: round(v, 5) for k, v in diag.items()})
         return row
@@ -333,7 +340,8 @@ class Trainer:
                     self.log(f"[{self.cfg.method} B={self.cfg.budget}] it {row['iteration']}/{self.total_iterations} "
                              f"steps {row['env_steps']} {row['env_sps']} sps | r {row['reward']} ret {row['ep_return']} | "
                              f"lam {row['lam']} p_min {row['p_min']} B_t {row['budget_t']} send up/down "
-                             f"{row['send_up']}/{row['send_down']} bits {row['bits']} | std {row['std']} kl {row['approx_kl']}")
+                             f"{row['send_up']}/{row['send_down']} bits {row['bits']} | std {row['std']} kl {row['approx_kl']}"
+                             + (f" | eval S {row['eval_S']}" if row.get("eval_S") not in (None, "") else ""))
                 if time.time() - last_ck > self.cfg.checkpoint_every_s:
                     self.save()
                     last_ck = time.time()
