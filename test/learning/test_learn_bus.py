@@ -4,7 +4,6 @@ import pytest
 import torch
 
 from flycns_bridge import gating
-from flycns_bridge.bus_spec import Direction
 from flycns_bridge.message_cache import AGE_CAP, encode_age, initial_cache, update_cache
 from flycns_learning.bus import BusState, bus_step
 from flycns_learning.model import CoordinatorModule, LimbModule

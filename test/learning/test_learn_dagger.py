@@ -6,10 +6,10 @@ import torch
 from fake_env import FakeEnv
 from flycns_bridge.gating import periodic_send
 from flycns_learning.bus import StraightThroughGates
-from flycns_learning.dagger import DaggerConfig, run_dagger
-from flycns_learning.gated_dagger import GatedDaggerConfig, run_gated_dagger
+from flycns_learning.config import CommConfig, DaggerConfig, GatedDaggerConfig
+from flycns_learning.dagger import run_dagger
+from flycns_learning.gated_dagger import run_gated_dagger
 from flycns_learning.model import Policy
-from flycns_learning.ppo import CommConfig
 
 
 class LinearTeacher:

@@ -5,14 +5,15 @@ import pathlib
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 import torch
 
 from fake_env import FakeEnv
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
-from flycns_learning.train import TrainConfig, Trainer, adopt_checkpoint, default_config
+from flycns_learning.checkpoint import adopt_checkpoint
+from flycns_learning.config import TrainConfig, default_config
+from flycns_learning.runner import Trainer
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RELOAD = r"""
@@ -170,3 +171,32 @@ def test_in_training_evaluation_scores_the_policy_every_n_iterations_and_at_the_
         scores = [row["eval_S"] for row in csv.DictReader(f)]
     assert scores[0] == "" and len(scores) == 3
     assert all(0.0 <= float(s) <= 1.0 for s in scores[1:])  # iteration 2, and the last one
+
+
+def test_a_resume_drops_the_progress_rows_logged_after_its_checkpoint(tmp_path):
+    f = lambda: FakeEnv(8, seed=3)
+    a = _trainer(tmp_path, f)
+    a.iterate()
+    a.save()
+    with open(tmp_path / "progress.csv", "w") as log:  # two iterations logged, then killed before a checkpoint
+        log.write("iteration,env_steps\n1,48\n2,96\n")
+    b = _trainer(tmp_path, f)
+    assert b.try_resume() and b.iteration == 1
+    assert (tmp_path / "progress.csv").read_text() == "iteration,env_steps\n1,48\n"
+
+
+def test_an_export_from_refreshed_scripted_modules_equals_a_fresh_one(tmp_path):
+    from flycns_learning.export import script_modules
+
+    torch.manual_seed(0)
+    pol = Policy("modular", 0.2)
+    scripted = script_modules(pol)
+    with torch.no_grad():
+        for p in pol.parameters():
+            p.add_(0.1 * torch.randn_like(p))  # training moved on since the modules were compiled
+    pol.state_norm.update(torch.randn(100, 48) * 2)
+    export_policy(pol, tmp_path / "refreshed", dict(method="full"), scripted)
+    export_policy(pol, tmp_path / "fresh", dict(method="full"))
+    obs, ids = torch.randn(3, 9), torch.tensor([0, 2, 3])
+    outs = [torch.jit.load(str(tmp_path / d / "limb.pt")).ascend(obs, ids)[1] for d in ("refreshed", "fresh")]
+    torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)

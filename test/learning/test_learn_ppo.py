@@ -9,8 +9,11 @@ from fake_env import FakeEnv
 from flycns_learning.bus import BusState
 from flycns_learning.connectome import effective_rank, p_bio_from_matrices
 from flycns_learning.model import Critic, Policy
-from flycns_learning.ppo import (ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, dual_ascent,
-                                 flatten_rollout, kl_to_prior, ppo_losses)
+from flycns_learning.config import CommConfig, PPOConfig
+from flycns_learning.model import ActorCritic
+from flycns_learning.ppo import dual_ascent, kl_to_prior, ppo_losses
+from flycns_learning.runner import collect_rollout
+from flycns_learning.storage import RolloutStorage, compute_gae
 
 
 def test_clipped_policy_loss_matches_a_hand_computed_batch():
@@ -48,11 +51,10 @@ def test_value_loss_is_half_squared_error():
 
 
 def test_gae_on_a_two_step_episode():
-    from flycns_learning.ppo import Rollout
-
-    z = torch.zeros
-    r = Rollout(state=z(2, 1, 48), priv=z(2, 1, 123), action=z(2, 1, 12), logp=z(2, 1), value=torch.tensor([[0.5], [0.2]]),
-                reward=torch.tensor([[1.0], [2.0]]), done=torch.tensor([[0.0], [1.0]]))
+    r = RolloutStorage(steps=2, envs=1, modular=False)
+    r.value[:] = torch.tensor([[0.5], [0.2]])
+    r.reward[:] = torch.tensor([[1.0], [2.0]])
+    r.done[:] = torch.tensor([[0.0], [1.0]])
     compute_gae(r, torch.tensor([9.0]), gamma=0.9, lam=0.8)
     d1 = 2.0 - 0.2  # terminal: no bootstrap from 9.0
     d0 = 1.0 + 0.9 * 0.2 - 0.5
@@ -74,7 +76,7 @@ def test_gate_log_probs_reevaluated_from_stored_samples_equal_the_rollout_ones(m
                                      PPOConfig(unroll=12), 0.4, gen)  # p_min = 0.2: gates are random
     assert 0.0 < r.p_min < 1.0 or method == "full"
     compute_gae(r, last_v, 0.97, 0.95)
-    mb = flatten_rollout(r)
+    mb = r.flatten()
     if method != "full":
         assert 0 < float(mb["g_up"].mean()) < 1  # some packets were skipped
     _, d = ppo_losses(ac, mb, PPOConfig(), 0.0, 1.0, r.p_min)
@@ -99,7 +101,7 @@ def test_budget_term_pushes_send_probabilities_down():
     r, *_, last_v = collect_rollout(env, ac, env.reset(), BusState.initial(8), (env.episode_ids.copy(), env.step_in_episode.copy()),
                                     PPOConfig(unroll=4), 0.9, torch.Generator().manual_seed(0))
     compute_gae(r, last_v, 0.97, 0.95)
-    mb = flatten_rollout(r)
+    mb = r.flatten()
     loss_hi, _ = ppo_losses(ac, mb, PPOConfig(), 10.0, 0.25, r.p_min)
     loss_lo, _ = ppo_losses(ac, mb, PPOConfig(), 0.0, 0.25, r.p_min)
     bias = pol.limb.router_up[-1].bias

@@ -5,7 +5,11 @@ import torch
 from fake_env import FakeEnv
 from flycns_learning.bus import BusState, StoredGates
 from flycns_learning.model import Critic, Policy
-from flycns_learning.ppo import ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, flatten_rollout, ppo_losses
+from flycns_learning.config import CommConfig, PPOConfig
+from flycns_learning.model import ActorCritic
+from flycns_learning.ppo import ppo_losses
+from flycns_learning.runner import collect_rollout
+from flycns_learning.storage import compute_gae
 
 
 def _rollout(precision: str, method: str = "flycns"):
@@ -21,7 +25,7 @@ def _rollout(precision: str, method: str = "flycns"):
 
 def test_bf16_forward_keeps_value_action_mean_and_gate_logits_in_float32():
     ac, r = _rollout("bf16")
-    mb = flatten_rollout(r)
+    mb = r.flatten()
     bus = BusState(mb["up_msg"], mb["up_age"], mb["down_msg"], mb["down_age"])
     mean, out = ac.act_mean(mb["state"], bus, StoredGates(mb["g_up"]), StoredGates(mb["g_down"]))
     value = ac.value(mb["priv"])
@@ -37,7 +41,7 @@ def test_bf16_forward_keeps_value_action_mean_and_gate_logits_in_float32():
 
 def test_bf16_loss_and_gradients_are_float32():
     ac, r = _rollout("bf16")
-    loss, diag = ppo_losses(ac, flatten_rollout(r), PPOConfig(), 0.5, 0.25, r.p_min)
+    loss, diag = ppo_losses(ac, r.flatten(), PPOConfig(), 0.5, 0.25, r.p_min)
     assert loss.dtype == torch.float32 and all(v.dtype == torch.float32 for v in diag.values())
     loss.backward()
     grads = [p.grad for p in list(ac.policy.parameters()) + list(ac.critic.parameters()) if p.grad is not None]
@@ -46,7 +50,7 @@ def test_bf16_loss_and_gradients_are_float32():
 
 def test_compiled_loss_equals_the_eager_one():
     ac, r = _rollout("fp32")
-    mb = flatten_rollout(r)
+    mb = r.flatten()
     scalars = [torch.tensor(x) for x in (0.5, 0.25, r.p_min)]
     eager, _ = ppo_losses(ac, mb, PPOConfig(), *scalars)
     compiled, _ = torch.compile(ppo_losses, dynamic=False)(ac, mb, PPOConfig(), *scalars)

@@ -6,7 +6,8 @@ dozen steps, so early on the per-step reward is tiny; staying up longer raises i
 import numpy as np
 import pytest
 
-from flycns_learning.train import Trainer, default_config
+from flycns_learning.config import default_config
+from flycns_learning.runner import Trainer
 
 
 def test_scratch_ppo_raises_the_reward_on_go1(tmp_path):

@@ -22,8 +22,8 @@ A single ROS node runs its slice of the same sequence (see policies/README.md, "
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Optional
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch

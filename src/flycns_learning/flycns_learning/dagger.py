@@ -10,8 +10,6 @@ has to be carried.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 
@@ -19,19 +17,10 @@ from flycns_bridge.bus_spec import Direction
 from flycns_bridge.gating import GateMode, GateSpec
 
 from .bus import BusState, SampledGates, bus_step
+from .config import DaggerConfig
 from .model import Policy
 from .precision import autocast
 from flycns_sim.observation import split_observation
-
-
-@dataclass
-class DaggerConfig:
-    iterations: int = 12
-    steps_per_iter: int = 20  # x num_envs states per iteration
-    epochs: int = 4  # passes over the aggregated data per iteration (capped below)
-    max_samples_per_iter: int = 400_000
-    batch_size: int = 4096
-    lr: float = 1e-3
 
 
 def student_mean(policy: Policy, state: torch.Tensor) -> torch.Tensor:

@@ -33,18 +33,31 @@ def source_commit() -> str | None:
         return None
 
 
+def _artifact_sources(policy: Policy) -> dict[str, torch.nn.Module]:
+    if policy.kind == "central":
+        return {"central.pt": policy.central}
+    return {"limb.pt": policy.limb, "coordinator.pt": policy.coordinator}
+
+
 def script_modules(policy: Policy) -> dict[str, torch.jit.ScriptModule]:
     policy.sync_normalizers()
-    if policy.kind == "central":
-        return {"central.pt": torch.jit.script(copy.deepcopy(policy.central).eval())}
-    return {"limb.pt": torch.jit.script(copy.deepcopy(policy.limb).eval()),
-            "coordinator.pt": torch.jit.script(copy.deepcopy(policy.coordinator).eval())}
+    return {name: torch.jit.script(copy.deepcopy(m).eval()) for name, m in _artifact_sources(policy).items()}
 
 
-def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict) -> pathlib.Path:
+def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict,
+                  scripted: dict[str, torch.jit.ScriptModule] | None = None) -> pathlib.Path:
+    """Write the artifacts and the manifest. scripted: modules an earlier script_modules(policy)
+    compiled, refreshed here with the policy's current weights; TorchScript compiles from the
+    source files on disk, which a long training run may have seen edited since it started."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for name, mod in script_modules(policy).items():
+    if scripted is None:
+        scripted = script_modules(policy)
+    else:
+        policy.sync_normalizers()
+        for name, source in _artifact_sources(policy).items():
+            scripted[name].load_state_dict(source.state_dict())
+    for name, mod in scripted.items():
         mod.save(str(out / name))
     dims = dict(state=STATE_DIM, privileged=PRIVILEGED_DIM, limb_obs=LIMB_OBS_DIM, global_obs=GLOBAL_OBS_DIM,
                 num_limbs=NUM_LIMBS, payload_floats=PAYLOAD_FLOATS, bits_per_packet=BITS_PER_PACKET,

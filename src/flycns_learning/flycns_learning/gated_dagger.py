@@ -31,24 +31,10 @@ from flycns_bridge.methods import method as method_spec
 
 from .bus import BusState, SampledGates, StoredGates, StraightThroughGates, bus_step
 from .model import Policy
-from .curriculum import linear_decay, working_budget
-from .ppo import CommConfig, kl_to_prior
+from .config import CommConfig, GatedDaggerConfig
+from .ppo import kl_to_prior
 from .precision import autocast
 from flycns_sim.observation import split_observation
-
-
-@dataclass
-class GatedDaggerConfig:
-    iterations: int = 30
-    steps_per_iter: int = 20  # collected window per environment = one regression sequence
-    sequences_per_batch: int = 64
-    max_sequences_per_iter: int = 4096  # regression work per iteration (sequences drawn)
-    lr: float = 5e-4
-    budget_weight: float = 20.0  # kappa
-    anneal: float = 0.0  # fraction of the iterations over which B_t falls from 1 to B (0: B from the start)
-
-    def working_budget(self, it: int, budget: float) -> float:
-        return working_budget(budget, linear_decay(it / self.iterations, 0.0, self.anneal))
 
 
 @dataclass

@@ -22,6 +22,10 @@ from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS
 from flycns_bridge.message_cache import AGE_CAP
 from flycns_sim.observation import GLOBAL_OBS_DIM, LIMB_OBS_DIM, PRIVILEGED_DIM, STATE_DIM, split_observation
 
+from .bus import BusState, bus_step
+from .config import CommConfig
+from .precision import autocast
+
 NORM_CLIP = 10.0
 
 
@@ -211,3 +215,24 @@ class Policy(nn.Module):
         self.limb.obs_std.copy_(ls)
         self.coordinator.obs_mean.copy_(gm)
         self.coordinator.obs_std.copy_(gs)
+
+
+class ActorCritic:
+    """Policy + privileged critic; the one place that turns observations into actions and values,
+    in the training precision (precision.py)."""
+
+    def __init__(self, policy: Policy, critic: Critic, comm: CommConfig, precision: str = "fp32"):
+        self.policy, self.critic, self.comm, self.precision = policy, critic, comm, precision
+        autocast(precision)  # refuses an unknown precision here, not at the first step
+
+    def act_mean(self, state, bus: BusState | None, gate_up, gate_down):
+        with autocast(self.precision):
+            if self.policy.kind == "central":
+                return self.policy.central(state), None
+            limb_obs, global_obs = split_observation(state)
+            out = bus_step(self.policy.limb, self.policy.coordinator, limb_obs, global_obs, bus, gate_up, gate_down)
+            return out.action_mean, out
+
+    def value(self, priv: torch.Tensor) -> torch.Tensor:
+        with autocast(self.precision):
+            return self.critic(priv)

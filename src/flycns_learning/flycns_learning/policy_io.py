@@ -4,18 +4,17 @@ from __future__ import annotations
 import json
 import pathlib
 
-import torch
-
 from flycns_bridge.methods import method as method_spec
 
+from .checkpoint import load_checkpoint, slim_checkpoint
+from .config import TrainConfig
+from .connectome import P_BIO
 from .export import export_policy
 from .model import Policy
-from .connectome import P_BIO
-from .train import TrainConfig
 
 
 def policy_from_checkpoint(path: str | pathlib.Path) -> tuple[Policy, dict]:
-    ck = torch.load(path, weights_only=False)
+    ck = load_checkpoint(path)
     cfg = TrainConfig.from_dict(ck["config"])
     policy = Policy("modular" if method_spec(cfg.method).modular else "central", cfg.ppo.init_std)
     policy.load_state_dict(ck["policy"])
@@ -54,20 +53,6 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     if copy_checkpoint:
         slim_checkpoint(ck, pathlib.Path(out_dir) / "checkpoint.pt")
     return out
-
-
-def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> None:
-    """Save a checkpoint without its environments: parameters, Adam, normalizers, lambda, generator
-    and schedule position, but not the 1024 environments' state (a few MB instead of ~12; resuming
-    from it restarts the envs, so it is not exact; runs/ keeps the exact checkpoints)."""
-    if not isinstance(ck, dict):
-        ck = torch.load(ck, weights_only=False)
-    slim = {k: v for k, v in ck.items() if k not in ("env_state", "obs", "bus", "ep_steps", "tracker")}
-    slim["obs"] = None
-    slim["env_state"] = None
-    tmp = pathlib.Path(str(dst) + ".tmp")
-    torch.save(slim, tmp)
-    tmp.replace(dst)
 
 
 def add_scores(policy_dir, scores: dict) -> None:

@@ -1,4 +1,4 @@
-"""Training driver: config, the iteration loop, CSV logs, checkpoints and exact resume.
+"""The training runner: collection, the iteration loop, CSV logs, signals and exact resume.
 
 Resume is exact at iteration boundaries: a checkpoint holds the parameters, Adam state,
 normalizers, lambda, the torch generator state (action noise, minibatch shuffles), the bus
@@ -10,79 +10,27 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
 import pathlib
-import shutil
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
-from flycns_bridge.bus_spec import FULL_BITS_PER_DIRECTION, FULL_BITS_PER_STEP
+from flycns_bridge.bus_spec import BITS_PER_PACKET, FULL_BITS_PER_DIRECTION, FULL_BITS_PER_STEP, Direction
+from flycns_bridge.files import atomic_write
 from flycns_bridge.methods import method as method_spec
 
-from .bus import BusState
-from .dagger import DaggerConfig, run_dagger
-from .gated_dagger import GatedDaggerConfig, run_gated_dagger
-from .model import Critic, Policy
-from .ppo import (ActorCritic, CommConfig, PPOConfig, collect_rollout, compute_gae, pi_lagrangian, ppo_losses,
-                  ppo_update)
-
-
-@dataclass
-class TrainConfig:
-    method: str = "full"
-    budget: float = 1.0
-    seed: int = 0
-    total_steps: int = 5_000_000  # env interactions of the PPO phase
-    out_dir: str = "runs/full"
-    init_checkpoint: str | None = None  # warm start (e.g. a FULL checkpoint for gated methods)
-    dagger: bool = False  # path "distill+ppo" when True (or when init_checkpoint comes from one)
-    dagger_cfg: DaggerConfig = field(default_factory=DaggerConfig)
-    # "full": distil with every gate open; "learned": through the gated bus with straight-through
-    # gates under the budget (gated methods; gated_dagger.py), so the routers learn before PPO starts
-    dagger_gates: str = "full"
-    gated_dagger_cfg: GatedDaggerConfig = field(default_factory=GatedDaggerConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    comm: CommConfig = field(default_factory=CommConfig)
-    checkpoint_every_s: float = 120.0
-    # torch threads of the rollout's inference and of the update (physics and policy take turns, so
-    # both cores are free for each); on a machine where another process holds a core, 1 is faster
-    torch_threads: int = 2
-    update_threads: int = 2
-    env_threads: int = 2
-    noise_level: float = 1.0
-    precision: str = "bf16"  # fp32 | bf16 (precision.py): network forward passes of rollouts, updates and DAgger
-    compile_update: bool = True  # torch.compile the PPO loss (fuses the bus step's element-wise work; ~40 s once)
-    # learning curves: every eval_every iterations (0: never) the current policy is exported and
-    # scored (official mode, noise on) on eval_resets validation resets of eval_seed, into progress.csv
-    eval_every: int = 0
-    eval_resets: int = 4
-    eval_seed: int = 100
-
-    @staticmethod
-    def from_dict(d: dict) -> "TrainConfig":
-        d = dict(d)
-        d["dagger_cfg"] = DaggerConfig(**d.get("dagger_cfg", {}))
-        d["gated_dagger_cfg"] = GatedDaggerConfig(**d.get("gated_dagger_cfg", {}))
-        d["ppo"] = PPOConfig(**d.get("ppo", {}))
-        comm = dict(d.get("comm", {}))
-        if "p_bio" in comm:
-            comm["p_bio"] = tuple(comm["p_bio"])
-        d["comm"] = CommConfig(**comm)
-        d.setdefault("precision", "fp32")  # runs saved before the switch trained in float32
-        return TrainConfig(**d)
-
-
-def default_config(method: str, budget: float = 1.0, **kw) -> TrainConfig:
-    """Per-method defaults (the choices documented in policies/README.md)."""
-    spec = method_spec(method)
-    comm = CommConfig(method=method, budget=budget if spec.learned_gates else 1.0, prior_beta=spec.prior_beta)
-    cfg = TrainConfig(method=method, budget=comm.budget, comm=comm, **kw)
-    return cfg
+from .bus import BusState, SampledGates
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import PPOConfig, TrainConfig
+from .dagger import run_dagger
+from .gated_dagger import run_gated_dagger
+from .model import ActorCritic, Critic, Policy
+from .ppo import gate_log_prob, gaussian_log_prob, pi_lagrangian, ppo_losses, ppo_update
+from .storage import RolloutStorage, compute_gae
 
 
 def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = None):
@@ -93,19 +41,73 @@ def make_env(cfg: TrainConfig, num_envs: int | None = None, seed: int | None = N
                           seed=cfg.seed if seed is None else seed, num_threads=cfg.env_threads)
 
 
-def adopt_checkpoint(out_dir: str | pathlib.Path, source: str | pathlib.Path) -> bool:
-    """Start the run in `out_dir` from `source` (another run's checkpoint), unless `out_dir` has a
-    checkpoint of its own: re-running the same command then resumes its progress, not the source's."""
-    own = pathlib.Path(out_dir) / "checkpoint.pt"
-    if own.exists():
-        return False
-    if not pathlib.Path(source).is_file():
-        raise FileNotFoundError(f"{source}: no checkpoint to resume from")
-    own.parent.mkdir(parents=True, exist_ok=True)
-    tmp = own.with_name(own.name + ".tmp")
-    shutil.copyfile(source, tmp)
-    os.replace(tmp, own)  # a kill mid-copy leaves no half checkpoint for the next run to resume
-    return True
+@torch.no_grad()
+def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_steps: tuple[np.ndarray, np.ndarray],
+                    cfg: PPOConfig, progress: float, gen: torch.Generator, tracker: dict | None = None,
+                    storage: RolloutStorage | None = None):
+    """Run cfg.unroll steps into `storage` (a new one if None). ep_steps = (episode_ids,
+    step_in_episode) of the CURRENT observation. Returns (storage, obs, bus, ep_steps, last value).
+
+    tracker: {"ret": (N,), "len": (N,)} running undiscounted episode returns/lengths (updated in place).
+    """
+    spec_up, spec_down = ac.comm.gate_specs(progress)
+    modular = ac.policy.kind == "modular"
+    T, N = cfg.unroll, obs["state"].shape[0]
+    r = storage if storage is not None else RolloutStorage(T, N, modular)
+    r.clear()
+    ep_returns, ep_lengths = [], []
+    bits_up = bits_down = 0.0
+    p_sum = 0.0
+    log_std = ac.policy.log_std
+    episode_ids, steps = ep_steps
+    for _ in range(T):
+        state = torch.from_numpy(obs["state"])
+        priv = torch.from_numpy(obs["privileged"])
+        if modular:
+            up = SampledGates(spec_up, Direction.ASCENDING, episode_ids, steps)
+            down = SampledGates(spec_down, Direction.DESCENDING, episode_ids, steps)
+            mean, out = ac.act_mean(state, bus, up, down)
+        else:
+            mean, out = ac.act_mean(state, None, None, None)
+        noise = torch.randn(mean.shape, generator=gen)
+        action = mean + log_std.exp() * noise
+        logp = gaussian_log_prob(action, mean, log_std)
+        if modular:
+            if ac.comm.learned_gates:
+                lp, p_up, p_down = gate_log_prob(out.g_up, out.g_down, out.logit_up, out.logit_down, spec_up.p_min)
+                logp = logp + lp
+                p_sum += float(torch.cat([p_up, p_down], -1).mean())
+            bits_up += float(out.g_up.sum(-1).mean()) * BITS_PER_PACKET
+            bits_down += float(out.g_down.sum(-1).mean()) * BITS_PER_PACKET
+        next_obs, reward, done, info = env.step(action.numpy())
+        env_reward = np.asarray(reward, dtype=np.float64)
+        reward = torch.as_tensor(reward, dtype=torch.float32).clone()
+        trunc = np.asarray(info["truncated"], dtype=bool)
+        if trunc.any():  # bootstrap through time-limit ends from the pre-reset privileged obs
+            fin = torch.from_numpy(info["final_privileged"][trunc])
+            reward[torch.from_numpy(trunc)] += cfg.gamma * ac.value(fin)
+        done_t = torch.as_tensor(np.asarray(done, dtype=bool))
+        r.add(state, priv, action, logp, reward, done_t.float(), bus, *((out.g_up, out.g_down) if modular else ()))
+        obs = next_obs
+        if modular:
+            bus = out.state.after_reset(done_t) if done_t.any() else out.state
+        episode_ids, steps = np.asarray(info["episode_ids"]), np.asarray(info["step_in_episode"])
+        if tracker is not None:
+            tracker["ret"] += env_reward
+            tracker["len"] += 1
+            d = np.asarray(done, dtype=bool)
+            if d.any():
+                ep_returns.extend(tracker["ret"][d].tolist())
+                ep_lengths.extend(tracker["len"][d].tolist())
+                tracker["ret"][d] = 0.0
+                tracker["len"][d] = 0
+    # the critic does not act: one batched call after the unroll values every step and the last obs
+    values = ac.value(torch.cat([r.priv.reshape(T * N, -1), torch.from_numpy(obs["privileged"])]))
+    r.value[:] = values[: T * N].reshape(T, N)
+    r.p_min = spec_up.p_min
+    r.stats = dict(bits_up=bits_up / T, bits_down=bits_down / T, mean_p=p_sum / T if p_sum else None,
+                   ep_returns=ep_returns, ep_lengths=ep_lengths, reward=float(r.reward.mean()))
+    return r, obs, bus, (episode_ids, steps), values[T * N :]
 
 
 class Trainer:
@@ -130,6 +132,7 @@ class Trainer:
         self.obs = self.env.reset()
         n = self.obs["state"].shape[0]
         self.bus = BusState.initial(n) if kind == "modular" else None
+        self.storage = RolloutStorage(cfg.ppo.unroll, n, kind == "modular")
         self.ep_steps = self._initial_ep_steps(n)
         self.out = pathlib.Path(cfg.out_dir)
         if cfg.eval_every:
@@ -137,7 +140,10 @@ class Trainer:
             # ones edited on disk since it started (an import error an hour in loses the work)
             import flycns_sim.evaluation  # noqa: F401
 
-            from . import evaluator, export, policy_io  # noqa: F401
+            from . import evaluator, policy_io  # noqa: F401
+            from .export import script_modules
+
+            self.scripted = script_modules(self.policy)  # compiled once, from the sources as they are now
         self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
 
     def _initial_ep_steps(self, n):
@@ -148,7 +154,7 @@ class Trainer:
         return ids, steps
 
     def _warm_start(self, path: str) -> None:
-        ck = torch.load(path, weights_only=False)
+        ck = load_checkpoint(path)
         missing, unexpected = self.policy.load_state_dict(ck["policy"], strict=False)
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
@@ -206,19 +212,29 @@ class Trainer:
         self.history = ck["history"]
 
     def save(self, name: str = "checkpoint.pt") -> pathlib.Path:
-        self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.out / (name + ".tmp")
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, self.out / name)  # atomic: a kill mid-save leaves the previous checkpoint
-        return self.out / name
+        return save_checkpoint(self.state_dict(), self.out / name)
 
     def try_resume(self) -> bool:
         p = self.out / "checkpoint.pt"
         if not p.exists():
             return False
-        self.load_state_dict(torch.load(p, weights_only=False))
-        self.log(f"resumed from {p} at iteration {self.iteration}, {self.env_steps} env steps")
+        self.load_state_dict(load_checkpoint(p))
+        dropped = self._drop_progress_after_checkpoint()
+        self.log(f"resumed from {p} at iteration {self.iteration}, {self.env_steps} env steps"
+                 + (f"; dropped {dropped} progress.csv rows past it (the run died after its last checkpoint)"
+                    if dropped else ""))
         return True
+
+    def _drop_progress_after_checkpoint(self) -> int:
+        """Rows logged after the checkpoint are redone by the resumed run: keep the log to one per iteration."""
+        path = self.out / "progress.csv"
+        if not path.exists():
+            return 0
+        lines = path.read_text().splitlines(keepends=True)
+        keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= self.iteration]
+        if len(keep) < len(lines):
+            atomic_write(path, lambda f: f.write("".join(keep).encode()))
+        return len(lines) - len(keep)
 
     # ---- training ----------------------------------------------------------------------------
     @property
@@ -254,7 +270,8 @@ class Trainer:
         progress = self.iteration / self.total_iterations
         budget_t = cfg.comm.working_budget(progress)
         r, self.obs, self.bus, self.ep_steps, last_v = collect_rollout(
-            self.env, self.ac, self.obs, self.bus, self.ep_steps, cfg.ppo, progress, self.gen, self.tracker)
+            self.env, self.ac, self.obs, self.bus, self.ep_steps, cfg.ppo, progress, self.gen, self.tracker,
+            self.storage)
         t_roll = time.time() - t0
         # normalizers follow the data (updated after the rollout that used the old statistics)
         self.policy.state_norm.update(r.state)
@@ -299,7 +316,7 @@ class Trainer:
         ck = dict(config=asdict(self.cfg), iteration=self.iteration, env_steps=self.env_steps, wall=self.wall,
                   lam=self.lam, history=self.history, policy=self.policy.state_dict())
         with tempfile.TemporaryDirectory() as d:
-            export_policy(self.policy, d, manifest_from_checkpoint(ck))
+            export_policy(self.policy, d, manifest_from_checkpoint(ck), self.scripted)
             scores = evaluate_policy(d, modes=("official",), num_resets=self.cfg.eval_resets, seed=self.cfg.eval_seed)
         torch.set_num_threads(self.cfg.torch_threads)  # the evaluator runs on one thread
         return float(scores["official"]["S"])

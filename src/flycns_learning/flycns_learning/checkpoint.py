@@ -1,0 +1,50 @@
+"""Checkpoint files: atomic saves, loading, seeding a run from another run's checkpoint, and the
+slim rule for the checkpoints that are kept in git.
+
+A full checkpoint (runs/.../checkpoint.pt) holds everything an exact resume needs, the 1024
+environments' state included (``runner.Trainer.state_dict``); a slim one drops the environments
+(a few MB instead of ~12): resuming from it restarts the envs, so it is not exact.
+"""
+from __future__ import annotations
+
+import pathlib
+import shutil
+
+import torch
+
+from flycns_bridge.files import atomic_write
+
+ENV_KEYS = ("env_state", "obs", "bus", "ep_steps", "tracker")  # what a slim checkpoint leaves out
+
+
+def save_checkpoint(state: dict, path: str | pathlib.Path) -> pathlib.Path:
+    """torch.save through a temporary file: a kill mid-save leaves the previous checkpoint."""
+    atomic_write(path, lambda f: torch.save(state, f))
+    return pathlib.Path(path)
+
+
+def load_checkpoint(path: str | pathlib.Path) -> dict:
+    return torch.load(path, weights_only=False)
+
+
+def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> None:
+    """Save `ck` (a checkpoint or its path) without its environments."""
+    if not isinstance(ck, dict):
+        ck = load_checkpoint(ck)
+    slim = {k: v for k, v in ck.items() if k not in ENV_KEYS}
+    slim["obs"] = None
+    slim["env_state"] = None
+    save_checkpoint(slim, dst)
+
+
+def adopt_checkpoint(out_dir: str | pathlib.Path, source: str | pathlib.Path) -> bool:
+    """Start the run in `out_dir` from `source` (another run's checkpoint), unless `out_dir` has a
+    checkpoint of its own: re-running the same command then resumes its progress, not the source's."""
+    own = pathlib.Path(out_dir) / "checkpoint.pt"
+    if own.exists():
+        return False
+    if not pathlib.Path(source).is_file():
+        raise FileNotFoundError(f"{source}: no checkpoint to resume from")
+    with open(source, "rb") as src:  # a kill mid-copy leaves no half checkpoint for the next run
+        atomic_write(own, lambda f: shutil.copyfileobj(src, f))
+    return True
