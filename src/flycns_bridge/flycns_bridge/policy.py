@@ -22,7 +22,7 @@ class PolicyError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Policy:
+class PolicyFolder:
     """A loaded policy folder: its manifest and the gate specs of both directions."""
 
     folder: pathlib.Path
@@ -82,8 +82,8 @@ def _gate_specs(manifest: dict, method: str, where: pathlib.Path) -> tuple[GateS
             GateSpec(rate=float(gate.get("rate_down", 1.0)), **common))
 
 
-def load_policy(folder: str | pathlib.Path) -> Policy:
-    """Read and check a policy folder's manifest; artifacts load lazily via `Policy.load_module`."""
+def load_policy(folder: str | pathlib.Path) -> PolicyFolder:
+    """Read and check a policy folder's manifest; artifacts load lazily via `PolicyFolder.load_module`."""
     folder = pathlib.Path(folder).expanduser().resolve()
     if not folder.is_dir():
         raise PolicyError(f"{folder}: no such policy folder")
@@ -100,5 +100,5 @@ def load_policy(folder: str | pathlib.Path) -> Policy:
     if method not in METHODS:
         raise PolicyError(f"{path}: method {method!r} is not one of {list(METHODS)}")
     gate_up, gate_down = _gate_specs(manifest, method, path)
-    return Policy(folder, manifest, method, gate_up, gate_down)
+    return PolicyFolder(folder, manifest, method, gate_up, gate_down)
 

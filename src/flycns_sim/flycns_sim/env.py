@@ -34,7 +34,7 @@ from mujoco import rollout
 
 from flycns_sim import commands, rewards
 from flycns_sim.config import Go1EnvConfig
-from flycns_sim.model import FEET, TORSO_BODY, SensorLayout, build_model
+from flycns_sim.robot_model import FEET, TORSO_BODY, SensorLayout, build_model
 from flycns_sim.observation import COMMAND, PRIVILEGED_DIM, STATE_DIM
 from flycns_sim.randomness import (
     STREAM_COMMAND_INIT,

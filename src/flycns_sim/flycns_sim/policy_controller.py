@@ -12,7 +12,7 @@ import numpy as np
 
 from flycns_bridge.agents import CentralAgent, CoordinatorAgent, LimbAgent
 from flycns_bridge.bus_spec import BITS_PER_PACKET, JOINTS_PER_LIMB, NUM_LIMBS
-from flycns_bridge.policy import Policy
+from flycns_bridge.policy import PolicyFolder
 from flycns_sim.observation import split_observation
 
 
@@ -23,7 +23,7 @@ def _mask(bits: np.ndarray) -> int:
 class PolicyController:
     """controller.reset(episode_ids), then controller(obs, step) -> (actions (N,12), info)."""
 
-    def __init__(self, policy: Policy) -> None:
+    def __init__(self, policy: PolicyFolder) -> None:
         self.policy = policy
         if policy.modular:
             self._limb_module = policy.load_module("limb.pt")
