@@ -3,10 +3,8 @@
 Physics: the state of every environment lives in numpy arrays (MuJoCo's FULLPHYSICS state
 vector, the solver warm start, the sensor readings), and one control step of the whole batch
 is a single ``mujoco.rollout`` call (5 substeps) on a persistent C thread pool: no Python runs
-per environment, so the GIL is never handed back and forth. A persistent MjData per
-environment stepped from Python threads gave 20k control steps/s for 1024 environments
-(physics and copies only); the rollout call gives 27k on the same 2 cores (scripts/bench_sim
-measures the whole step; the numpy part costs about 2 ms).
+per environment, so the GIL is never handed back and forth (scripts/bench_sim measures the
+whole step).
 
 Warm start: Playground keeps the solver's warm start (qacc of the previous substep) across
 control steps; rollout takes it as an input but does not return it. With the Euler integrator
