@@ -33,14 +33,14 @@ def tracking_score(v, v_cmd, w, w_cmd, failed) -> np.ndarray:
     return np.mean(alive_mask(failed) * np.exp(-error), axis=-1)
 
 
-def _moving_steps(v_cmd, failed) -> np.ndarray:
+def moving_steps(v_cmd, failed) -> np.ndarray:
     return alive_mask(failed) & (np.linalg.norm(v_cmd, axis=-1) >= MOVING_COMMAND_SPEED)
 
 
 def speed_ratio(v, v_cmd, failed) -> np.ndarray:
     """R_v per reset: sum of realized planar speed over sum of commanded planar speed, over the
     surviving steps that command >= 0.2 m/s (NaN when there are none)."""
-    mask = _moving_steps(v_cmd, failed)
+    mask = moving_steps(v_cmd, failed)
     realized = np.sum(np.linalg.norm(v, axis=-1) * mask, axis=-1)
     commanded = np.sum(np.linalg.norm(v_cmd, axis=-1) * mask, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -49,7 +49,7 @@ def speed_ratio(v, v_cmd, failed) -> np.ndarray:
 
 def near_static_pct(v, v_cmd, failed) -> np.ndarray:
     """NS per reset, percent of the same steps as R_v whose actual planar speed is < 0.05 m/s."""
-    mask = _moving_steps(v_cmd, failed)
+    mask = moving_steps(v_cmd, failed)
     static = np.sum((np.linalg.norm(v, axis=-1) < NEAR_STATIC_SPEED) & mask, axis=-1)
     count = np.sum(mask, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
