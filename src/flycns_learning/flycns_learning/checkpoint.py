@@ -37,6 +37,19 @@ def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> N
     save_checkpoint(slim, dst)
 
 
+def truncate_progress(path: str | pathlib.Path, iteration: int) -> int:
+    """Drop the rows of a progress.csv logged after `iteration` (a run that died after its last
+    checkpoint redoes them when resumed); returns how many went."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        return 0
+    lines = path.read_text().splitlines(keepends=True)
+    keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= iteration]
+    if len(keep) < len(lines):
+        atomic_write(path, lambda f: f.write("".join(keep).encode()))
+    return len(lines) - len(keep)
+
+
 def adopt_checkpoint(out_dir: str | pathlib.Path, source: str | pathlib.Path) -> bool:
     """Start the run in `out_dir` from `source` (another run's checkpoint), unless `out_dir` has a
     checkpoint of its own: re-running the same command then resumes its progress, not the source's."""

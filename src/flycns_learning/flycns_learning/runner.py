@@ -20,11 +20,10 @@ import numpy as np
 import torch
 
 from flycns_bridge.bus_spec import BITS_PER_PACKET, FULL_BITS_PER_DIRECTION, FULL_BITS_PER_STEP, Direction
-from flycns_bridge.files import atomic_write
 from flycns_bridge.methods import method as method_spec
 
 from .bus import BusState, SampledGates
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint, truncate_progress
 from .config import PPOConfig, TrainConfig
 from .dagger import run_dagger
 from .gated_dagger import run_gated_dagger
@@ -219,22 +218,12 @@ class Trainer:
         if not p.exists():
             return False
         self.load_state_dict(load_checkpoint(p))
-        dropped = self._drop_progress_after_checkpoint()
+        dropped = truncate_progress(self.out / "progress.csv", self.iteration)
         self.log(f"resumed from {p} at iteration {self.iteration}, {self.env_steps} env steps"
                  + (f"; dropped {dropped} progress.csv rows past it (the run died after its last checkpoint)"
                     if dropped else ""))
         return True
 
-    def _drop_progress_after_checkpoint(self) -> int:
-        """Rows logged after the checkpoint are redone by the resumed run: keep the log to one per iteration."""
-        path = self.out / "progress.csv"
-        if not path.exists():
-            return 0
-        lines = path.read_text().splitlines(keepends=True)
-        keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= self.iteration]
-        if len(keep) < len(lines):
-            atomic_write(path, lambda f: f.write("".join(keep).encode()))
-        return len(lines) - len(keep)
 
     # ---- training ----------------------------------------------------------------------------
     @property
