@@ -11,13 +11,13 @@ from typing import Callable
 import numpy as np
 import pytest
 import rclpy
-from flycns_msgs.msg import BodyState, BusPacket, BusSlot, SlotAck
+from flycns_msgs.msg import BodyState, BusPacket, BusSlot, LimbCommand, LimbState, SlotAck
 from rclpy.executors import SingleThreadedExecutor
 
 from conftest import REPO, after_step_0, kill, policy_dir
 from flycns_bridge import auth, codec, wire
 from flycns_bridge.bus_spec import Direction
-from flycns_bridge.topics import ASCEND_ACK_TOPIC, PACKET_TOPICS, SLOT_TOPIC
+from flycns_bridge.topics import ASCEND_ACK_TOPIC, PACKET_TOPICS, SLOT_TOPIC, limb_topic
 from flycns_bringup.launcher import GraphConfig, run
 from flycns_bridge.policy import load_policy
 from flycns_bridge.qos import qos_profile
@@ -27,6 +27,7 @@ from flycns_sim.policy_controller import PolicyController
 STEPS = 300
 INJECT_AT = {60: "nan", 120: "wrong_limb", 180: "high_metadata", 240: "stale"}
 PACKETS = wire.codec(BusPacket)
+FORGED_COMMAND, FORGED_STATE = limb_topic(1, "command"), limb_topic(3, "state")
 
 
 class Injector:
@@ -41,6 +42,8 @@ class Injector:
         self.pubs = {t: self.node.create_publisher(BusPacket, t, reliable) for t in PACKET_TOPICS}
         self.pubs[SLOT_TOPIC] = self.node.create_publisher(BusSlot, SLOT_TOPIC, reliable)
         self.pubs[ASCEND_ACK_TOPIC] = self.node.create_publisher(SlotAck, ASCEND_ACK_TOPIC, reliable)
+        self.pubs[FORGED_COMMAND] = self.node.create_publisher(LimbCommand, FORGED_COMMAND, reliable)
+        self.pubs[FORGED_STATE] = self.node.create_publisher(LimbState, FORGED_STATE, reliable)
         self.bus_id = 0  # what anyone on the domain reads off the bus's slots
         self.node.create_subscription(BusSlot, SLOT_TOPIC, lambda slot: setattr(self, "bus_id", slot.bus_id), reliable)
         self.node.create_subscription(BodyState, "/body/state", self.on_body, reliable)
@@ -224,20 +227,27 @@ def test_a_corrupt_policy_is_refused_with_the_reason(tmp_path):
         run(GraphConfig(policy=bad, out=tmp_path / "run", steps=10, timeout=60))
 
 
-def _slot_and_ack_forger(injector_ref: list) -> Callable[[BodyState], list[tuple[str, bytes]]]:
+def _control_forger(injector_ref: list) -> Callable[[BodyState], list[tuple[str, bytes]]]:
     """An outsider who read the bus_id: at every step an ack that limb 2 sent nothing (the
-    coordinator would go on without its packet), and at step 150 a STOP slot."""
+    coordinator would go on without its packet), a full-stroke command for limb 1 and a state
+    for limb 3 with its joints bent, and at step 150 a STOP slot."""
     slots, acks = wire.codec(BusSlot), wire.codec(SlotAck)
+    commands, states = wire.codec(LimbCommand), wire.codec(LimbState)
 
     def plan(body: BodyState) -> list[tuple[str, bytes]]:
-        bus_id, step = injector_ref[0].bus_id, int(body.step)
+        bus_id, episode, step = injector_ref[0].bus_id, int(body.episode), int(body.step)
         ack = acks.new()
-        ack.bus_id, ack.role, ack.limb, ack.episode, ack.step = bus_id, SlotAck.ROLE_LIMB, 2, int(body.episode), step
+        ack.bus_id, ack.role, ack.limb, ack.episode, ack.step = bus_id, SlotAck.ROLE_LIMB, 2, episode, step
         ack.phase = BusSlot.PHASE_ASCEND
-        out = [(ASCEND_ACK_TOPIC, acks.serialize(ack))]
+        command = commands.new()
+        command.episode, command.step, command.limb, command.action = episode, step, 1, np.ones(3, np.float32)
+        state = states.new()
+        state.episode, state.step, state.limb, state.joint_pos = episode, step, 3, np.full(3, 0.5, np.float32)
+        out = [(ASCEND_ACK_TOPIC, acks.serialize(ack)), (FORGED_COMMAND, commands.serialize(command)),
+               (FORGED_STATE, states.serialize(state))]
         if step == 150:
             stop = slots.new()
-            stop.bus_id, stop.episode, stop.step, stop.phase = bus_id, int(body.episode), step, BusSlot.PHASE_STOP
+            stop.bus_id, stop.episode, stop.step, stop.phase = bus_id, episode, step, BusSlot.PHASE_STOP
             out.append((SLOT_TOPIC, slots.serialize(stop)))
         return out
 
@@ -245,11 +255,11 @@ def _slot_and_ack_forger(injector_ref: list) -> Callable[[BodyState], list[tuple
 
 
 @pytest.mark.parametrize("authenticate", [True, False])
-def test_forged_slots_and_acks_are_refused_when_they_carry_no_valid_mac(tmp_path, authenticate):
+def test_forged_slots_acks_states_and_commands_are_refused_when_they_carry_no_valid_mac(tmp_path, authenticate):
     policy = policy_dir("full")
     ref = _clean_reference(policy)
     holder: list = []
-    injector = Injector(_slot_and_ack_forger(holder))
+    injector = Injector(_control_forger(holder))
     holder.append(injector)
     try:
         if not authenticate:  # the comparison: the forged STOP ends the run for the nodes that take it
@@ -262,7 +272,10 @@ def test_forged_slots_and_acks_are_refused_when_they_carry_no_valid_mac(tmp_path
         injector.close()
     assert summary["steps"] == STEPS and injector.bus_id != 0
     _assert_unharmed(tmp_path, ref)
-    assert "unauthenticated message on /bus/ack_ascend" in (tmp_path / "logs" / "coordinator.log").read_text()
+    logs = tmp_path / "logs"
+    assert "unauthenticated message on /bus/ack_ascend" in (logs / "coordinator.log").read_text()
+    assert f"unauthenticated message on {FORGED_COMMAND}" in (logs / "sim.log").read_text()
+    assert f"unauthenticated message on {FORGED_STATE}" in (logs / "limb_3.log").read_text()
 
 
 FUZZ_STEPS = 1000

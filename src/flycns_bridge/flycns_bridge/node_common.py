@@ -22,6 +22,10 @@ from . import qos as qos_names
 from .link_faults import LinkFault, parse_link_faults
 from .topics import ACK_TOPIC, Kind, ack_topic
 
+# Slots and acks steer the run, states and commands the robot: each carries a MAC over all its
+# bytes (flycns_bridge.auth.sign_raw). Packets carry their own (auth.sign); statistics and the
+# viewers' topics are for people, and ROS tools must be able to publish /cmd_vel.
+SIGNED_WHOLE = (Kind.CONTROL, Kind.DATA)
 STATS_DEPTH = 100  # /bus/stats: a slow listener may lag this many steps before it loses one
 
 def param(node: Node, name: str, default: Any, description: str = "") -> Any:
@@ -223,9 +227,8 @@ class Wiring:
     def publisher(self, topic: str) -> FlatPublisher:
         if self.name not in topics.BY_NAME[topic].writers:
             raise ValueError(f"the topic table names no writer {self.name!r} of {topic}")
-        control = topics.BY_NAME[topic].kind is Kind.CONTROL  # slots and acks are signed whole
         pub = FlatPublisher(self.node, message_class(topics.BY_NAME[topic].type), topic, self.qos(topic),
-                            self.key if control else None)
+                            self.key if topics.BY_NAME[topic].kind in SIGNED_WHOLE else None)
         if topic in self.faults:
             pub = FaultyPublisher(pub, self.faults[topic], self.fault_seed)
         self._writes.append((pub, topic))
@@ -242,7 +245,7 @@ class Wiring:
         if raw:
             sub = self.node.create_subscription(cls, topic, callback, self.qos(topic), raw=True)
         else:
-            key = self.key if entry.kind is Kind.CONTROL else None
+            key = self.key if entry.kind in SIGNED_WHOLE else None
             sub = subscribe_flat(self.node, cls, topic, callback, self.qos(topic), on_malformed or self._warn, key)
         self._reads.append((sub, topic))
         return sub

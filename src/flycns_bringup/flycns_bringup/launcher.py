@@ -407,7 +407,7 @@ def summarize(out: pathlib.Path) -> dict:
         "bus_events": [str(e) for e in stats.get("events", ())],
     })
     closes = stats["close_time"]
-    if len(closes) > 1:
+    if len(closes) > 1 and closes[-1] > closes[0]:  # a run stopped at once closes its steps together
         summary["steps_per_s"] = float((len(closes) - 1) / (closes[-1] - closes[0]))
     for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_commands"):
         values = [r[key] for r in results if key in r]

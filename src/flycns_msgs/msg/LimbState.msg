@@ -8,3 +8,4 @@ uint8 limb                 # 0..3 = FR, FL, RR, RL
 float32[3] joint_pos       # joint angle minus the home keyframe (rad)
 float32[3] joint_vel       # joint velocity (rad/s)
 float32[3] last_action     # the limb's previous policy action (unitless, target = home + 0.5 * action)
+uint8[8] mac             # truncated HMAC-SHA256 of the rest of the message under the run's key (flycns_bridge.auth)
