@@ -10,6 +10,7 @@
   <exec_depend>flycns_bridge</exec_depend>
   <exec_depend>flycns_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- From PyPI, pinned in requirements/lock.txt (no rosdep keys): torch, onnxruntime (the teacher policy) -->
 
   <test_depend>python3-pytest</test_depend>
