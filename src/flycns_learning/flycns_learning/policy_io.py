@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 
 from flycns_bridge.methods import method as method_spec
@@ -55,8 +56,23 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     return out
 
 
-def add_scores(policy_dir, scores: dict) -> None:
-    p = pathlib.Path(policy_dir) / "manifest.json"
-    m = json.loads(p.read_text())
+def read_manifest(policy_dir: str | pathlib.Path) -> dict:
+    return json.loads((pathlib.Path(policy_dir) / "manifest.json").read_text())
+
+
+def write_manifest(policy_dir: str | pathlib.Path, manifest: dict) -> None:
+    """Replace manifest.json by a rename, so a run stopped mid-write leaves the old file whole."""
+    path = pathlib.Path(policy_dir) / "manifest.json"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(manifest, indent=1, default=str))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def add_scores(policy_dir: str | pathlib.Path, scores: dict) -> None:
+    """Store scores under the manifest's "evaluation" (a key already there is replaced)."""
+    m = read_manifest(policy_dir)
     m.setdefault("evaluation", {}).update(scores)
-    p.write_text(json.dumps(m, indent=1, default=str))
+    write_manifest(policy_dir, m)

@@ -75,6 +75,13 @@ class Go1EnvConfig:
     action_limit: float = 1.0
     soft_joint_pos_limit_factor: float = 0.95
     ccd_iterations: int = 20
+    # Constraint solver (Newton) iterations and line-search iterations per substep. None keeps the
+    # model's own values, 1 and 5 (Playground's Go1 XML, for speed): every substep stops after one
+    # iteration. Walking, Newton reaches its tolerance in 2.7 iterations on average, at most 8, so
+    # the held-out "solver converged" condition's 50 / 50 never binds: 50, 100 and 200 give the
+    # same S bit for bit (docs/experiments.md, "Solver iterations").
+    solver_iterations: int | None = None
+    solver_ls_iterations: int | None = None
 
     noise_level: float = 1.0  # 1.0 = Playground's default, 0.0 = noise off
     noise_scales: NoiseScales = field(default_factory=NoiseScales)

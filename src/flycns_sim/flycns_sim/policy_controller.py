@@ -16,12 +16,28 @@ from flycns_bridge.policy import PolicyFolder
 from flycns_sim.observation import split_observation
 
 
+DIRECTIONS = ("up", "down")
+
+
+def sent_key(direction: str, limb: int) -> str:
+    """Info key that is 1 on the steps where `limb`'s packet in `direction` ("up"/"down") was sent."""
+    return f"sent_{direction}_{limb}"
+
+
+INFO_KEYS = ("bits_up", "bits_down", "mask_up", "mask_down",
+             *(sent_key(d, i) for d in DIRECTIONS for i in range(NUM_LIMBS)))
+
+
 def _mask(bits: np.ndarray) -> int:
     return int(sum(1 << i for i, b in enumerate(bits) if b))
 
 
 class PolicyController:
-    """controller.reset(episode_ids), then controller(obs, step) -> (actions (N,12), info)."""
+    """controller.reset(episode_ids), then controller(obs, step) -> (actions (N,12), info).
+
+    info (INFO_KEYS, each (N,)): bits per direction, the sent masks (bit i = limb i) and, per limb
+    and direction, 1 where that packet was sent (all 0 for a central policy: it has no bus).
+    """
 
     def __init__(self, policy: PolicyFolder) -> None:
         self.policy = policy
@@ -50,7 +66,7 @@ class PolicyController:
         if len(self.resets) != n:
             raise RuntimeError(f"controller reset for {len(self.resets)} resets, called with {n}")
         actions = np.zeros((n, NUM_LIMBS * JOINTS_PER_LIMB), dtype=np.float32)
-        info = {key: np.zeros(n) for key in ("bits_up", "bits_down", "mask_up", "mask_down")}
+        info = {key: np.zeros(n) for key in INFO_KEYS}
         for r in range(n):
             if not self.policy.modular:
                 actions[r] = self.resets[r].act(state[r])
@@ -71,4 +87,7 @@ class PolicyController:
             info["bits_up"][r] = BITS_PER_PACKET * up.sum()
             info["bits_down"][r] = BITS_PER_PACKET * np.sum(send_down)
             info["mask_up"][r], info["mask_down"][r] = _mask(up), _mask(send_down)
+            for d, sent in zip(DIRECTIONS, (up, send_down)):  # the same gate decisions as the bits
+                for i in range(NUM_LIMBS):
+                    info[sent_key(d, i)][r] = sent[i]
         return actions, info

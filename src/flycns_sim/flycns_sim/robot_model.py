@@ -71,6 +71,10 @@ def build_model(config: Go1EnvConfig) -> mujoco.MjModel:
 
     model.opt.timestep = config.sim_dt
     model.opt.ccd_iterations = config.ccd_iterations
+    if config.solver_iterations is not None:
+        model.opt.iterations = config.solver_iterations
+    if config.solver_ls_iterations is not None:
+        model.opt.ls_iterations = config.solver_ls_iterations
     model.dof_damping[6:] = config.Kd
     model.actuator_gainprm[:, 0] = config.Kp
     model.actuator_biasprm[:, 1] = -config.Kp
