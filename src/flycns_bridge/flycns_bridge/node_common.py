@@ -5,6 +5,7 @@ Imported only by the ROS nodes (it needs rclpy); the logic they wrap lives in RO
 """
 from __future__ import annotations
 
+import gc
 import heapq
 import importlib
 import itertools
@@ -384,6 +385,10 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
 
         executor = EventsExecutor()
         executor.add_node(node)
+        # The policy, torch and rclpy leave some 10^5 long-lived objects that the cyclic collector
+        # would otherwise rescan at each full collection the control loop's small allocations
+        # trigger (a few per cent of a limb's CPU under perf): move them out of its reach.
+        gc.freeze()
         # The executor's own loop runs the callbacks; a Python loop around spin_once costs a few
         # per cent of a node's CPU in its checks. A slow timer watches for the node to finish.
         done = Future()
