@@ -225,3 +225,12 @@ def test_help_explains_the_command(capsys):
         report.main(["--help"])
     assert done.value.code == 0
     assert "held-out" in capsys.readouterr().out
+
+
+def test_central_sends_no_packets_so_its_cost_cells_are_dashes(tmp_path):
+    write_policy(tmp_path, "central", method="central", budget=None,
+                 evaluation=dict(held_out=eval_set([0.9] * 4, completed=[1] * 16, bits=(0.0, 0.0))))
+    r = row(rows_for(tmp_path), method="central", budget="ref")
+    assert r["S"] == pytest.approx(0.9) and r["C"] is None and r["worst_block_bits"] is None
+    cells = markdown_cells(report.table1_markdown(rows_for(tmp_path)), method="Central", budget="ref")
+    assert cells["C (up / down)"] == "–" and cells["worst 8-reset C / limit"] == "–"

@@ -30,6 +30,7 @@ import sys
 from dataclasses import dataclass
 
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
+from flycns_bridge.methods import method as method_spec
 from flycns_sim import metrics
 
 PAPER_METHOD = {"central": "Central", "full": "FULL", "asym": "ASYM", "periodic": "PERIODIC", "flycns": "FlyCNS"}
@@ -210,8 +211,9 @@ def table1_row(method: str, budget: str, mode: str, policies: list[Policy], pape
     """One Table I row from the held-out scores of every training seed (one policy each) of method x budget."""
     scored = [s for p in policies if "held_out" in p.evaluation if (s := pool(p.evaluation["held_out"], mode))]
     s_mean, s_sd, sd_over = _s_mean_sd(scored)
-    up = _mean([s.means["bits_up"] for s in scored])
-    down = _mean([s.means["bits_down"] for s in scored])
+    on_bus = all(method_spec(p.manifest["method"]).modular for p in policies)  # Central sends no packets
+    up = _mean([s.means["bits_up"] for s in scored]) if on_bus else None
+    down = _mean([s.means["bits_down"] for s in scored]) if on_bus else None
     blocks = [s.worst_block for s in scored]
     limit = (1.0 if budget == REFERENCE else float(budget)) * FULL_BITS_PER_STEP
     some = bool(scored)
@@ -224,7 +226,7 @@ def table1_row(method: str, budget: str, mode: str, policies: list[Policy], pape
     row.update({key: _round(_mean([s.means[key] for s in scored])) for key in ("R_v", "NS_pct", "e_v", "e_w")})
     row.update(falls=sum(s.falls for s in scored) if some else None,
                resets=sum(s.resets for s in scored) if some else None,
-               worst_block_bits=_round(max(blocks), 1) if some and None not in blocks else None,
+               worst_block_bits=_round(max(blocks), 1) if some and on_bus and None not in blocks else None,
                bit_limit=round(limit) if up is not None else None)
     row.update(_extras(policies, mode))
     row.update(_paper_columns(paper.get((method, budget, MODES[mode]))))
