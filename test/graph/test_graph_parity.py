@@ -3,15 +3,21 @@
 Lockstep, same policy, seed, reset and commands: the same gate decisions at every step and
 actions within 1e-5 over 1000 steps, for FULL, a gated FlyCNS policy and Central. The gated
 run is recorded, and the audit of its bag must equal the bus statistics and the evaluator's bits.
+A policy whose routers see their channels' ages (built here from FULL) runs on the nodes' own
+records of those ages.
 """
 import numpy as np
 import pytest
+import torch
 
 from conftest import policy_dir
 from flycns_bridge.audit import audit
 from flycns_bringup.launcher import GraphConfig, run
 from flycns_bringup.parity import compare, matches
 from flycns_bridge.policy import load_policy
+from flycns_learning.checkpoint import load_checkpoint
+from flycns_learning.export import export_policy
+from flycns_learning.model import ModularDims, Policy, widen_router_inputs
 from flycns_sim.evaluation import evaluate
 from flycns_sim.policy_controller import PolicyController
 
@@ -58,3 +64,28 @@ def test_every_node_starts_each_episode_afresh(tmp_path):
         mine = stats["episode"] == episode
         np.testing.assert_array_equal(stats["sent_mask"][mine, 0], ref.trajectory["info_mask_up"][episode])
         np.testing.assert_array_equal(stats["sent_mask"][mine, 1], ref.trajectory["info_mask_down"][episode])
+
+
+def _age_router_policy(folder):
+    """FULL warm-started into routers that see their channel's age (the zero age column), then
+    biased to about a quarter of the packets with non-zero age columns, so the ages move the gates."""
+    policy = Policy("modular", 0.1, ModularDims(router_sees_age=True))
+    state, _ = widen_router_inputs(load_checkpoint(policy_dir("full") / "checkpoint.pt")["policy"], policy)
+    policy.load_state_dict(state)
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for router in (policy.limb.router_up, policy.coordinator.router_down):
+            router[-1].bias.fill_(-1.1)
+            router[0].weight[:, -1] = 3.0 * torch.randn(router[0].weight.shape[0], generator=gen)
+    export_policy(policy, folder, dict(method="flycns", budget=0.25, gates=dict(mode="stochastic", p_min=0.0, seed=0)))
+    return folder
+
+
+def test_graph_reproduces_the_evaluator_with_routers_that_see_their_channels_age(tmp_path):
+    policy = _age_router_policy(tmp_path / "policy")
+    assert load_policy(policy).manifest["dims"]["router_sees_age"] is True
+    result = compare(policy, tmp_path / "run", "official", 300)
+    assert result["steps"] == 300
+    assert result["gates_equal"] is True and result["bits_graph"] == result["bits_evaluator"]
+    assert 0 < result["bits_graph"] < 300 * 8224  # gated: some packets sent, not all
+    assert matches(result)

@@ -8,6 +8,11 @@ runs one set of them per evaluation reset, so both compute the same system bit f
 every artifact call has batch size 1, as in a node (batched matrix products round differently).
 
 The agents take the exported TorchScript modules and a `GateSpec`; they know nothing of ROS.
+
+Each sender also keeps its own channels' ages (steps since it last sent on them, with the cache's
+rule, message_cache.update_age): the limb its ascending channel, the coordinator its four
+descending ones. Routers that see their channel's age (policies/README.md) are given these; in
+lockstep they equal the receivers' cache ages, with no bit on the bus.
 """
 from __future__ import annotations
 
@@ -35,6 +40,12 @@ def _torch():
 WARM_UP_CALLS = 3
 
 
+def router_ages(module: Any, age: Any) -> tuple:
+    """The extra arguments of a module whose router sees its own channel's age, `(age,)`, else `()`:
+    artifacts exported before the option have no such attribute."""
+    return (age,) if getattr(module, "router_sees_age", False) else ()
+
+
 def _warm_up(call) -> None:
     """Run a TorchScript call a few times on zeros before the first real step.
 
@@ -59,14 +70,18 @@ class LimbAgent:
         self._limb_id = _torch().tensor([limb], dtype=_torch().int64)
         self._limbs = np.array([limb])
         width = limb_module.obs_mean.shape[-1]  # the artifact's own input width (normalizer buffer)
-        _warm_up(lambda t: limb_module.act(limb_module.ascend(t.zeros(1, width), self._limb_id)[0],
-                                           t.zeros(1, PAYLOAD_FLOATS), t.full((1,), message_cache.AGE_CAP)))
+        never = lambda t: t.full((1,), message_cache.AGE_CAP)
+        _warm_up(lambda t: limb_module.act(
+            limb_module.ascend(t.zeros(1, width), self._limb_id, *router_ages(limb_module, never(t)))[0],
+            t.zeros(1, PAYLOAD_FLOATS), never(t)))
         self.reset(0)
 
     def reset(self, episode: int) -> None:
         cache, age = message_cache.initial_cache(1, 1)
         self.episode = episode
         self.down_cache, self.down_age = cache[:, 0], age[:, 0]  # (1, 32), (1,)
+        self.up_age = age[:, 0].copy()  # (1,): this limb's own record of its ascending channel
+        self._up_age_entering = self.up_age
         self._h = None
 
     def ascend(self, limb_obs: np.ndarray, step: int) -> tuple[np.ndarray, bool, float]:
@@ -74,9 +89,16 @@ class LimbAgent:
         torch = _torch()
         with torch.inference_mode():
             obs = torch.from_numpy(np.asarray(limb_obs, dtype=np.float32).reshape(1, -1))
-            self._h, msg, logit = self.module.ascend(obs, self._limb_id)
+            ages = router_ages(self.module, torch.from_numpy(self.up_age))
+            self._h, msg, logit = self.module.ascend(obs, self._limb_id, *ages)
         g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING)
+        self._up_age_entering, self.up_age = self.up_age, message_cache.update_age(self.up_age, g)
         return msg.numpy().reshape(PAYLOAD_FLOATS), bool(g[0]), float(p[0])
+
+    def withhold(self) -> None:
+        """The packet this step's gate chose was not published (the node's hard budget cap
+        refused it): the channel's age goes on as for a silent step."""
+        self.up_age = message_cache.update_age(self._up_age_entering, np.zeros(1, dtype=bool))
 
     def receive_descending(self, msg: np.ndarray | None) -> None:
         """Update the descending cache: `msg` if a packet arrived this step, else None."""
@@ -107,13 +129,16 @@ class CoordinatorAgent:
         self.gate = gate
         self._limbs = np.arange(NUM_LIMBS)
         width = coordinator_module.obs_mean.shape[-1]
+        never = lambda t: t.full((1, NUM_LIMBS), message_cache.AGE_CAP)
         _warm_up(lambda t: coordinator_module.coordinate(t.zeros(1, width), t.zeros(1, NUM_LIMBS, PAYLOAD_FLOATS),
-                                                         t.full((1, NUM_LIMBS), message_cache.AGE_CAP)))
+                                                         never(t), *router_ages(coordinator_module, never(t))))
         self.reset(0)
 
     def reset(self, episode: int) -> None:
         self.episode = episode
         self.up_cache, self.up_age = message_cache.initial_cache(1)  # (1, 4, 32), (1, 4)
+        self.down_age = self.up_age.copy()  # (1, 4): its own record of the four descending channels
+        self._down_age_entering, self._down_sent = self.down_age, np.zeros(NUM_LIMBS, dtype=bool)
 
     def receive_ascending(self, msgs: dict[int, np.ndarray]) -> None:
         """Update the four ascending caches with this step's packets, keyed by limb."""
@@ -130,10 +155,19 @@ class CoordinatorAgent:
         with torch.inference_mode():
             obs = torch.from_numpy(np.asarray(global_obs, dtype=np.float32).reshape(1, -1))
             _, msg, logit = self.module.coordinate(
-                obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age)
+                obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age),
+                *router_ages(self.module, torch.from_numpy(self.down_age))
             )
         g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.DESCENDING)
+        self._down_age_entering, self._down_sent = self.down_age, g.copy()
+        self.down_age = message_cache.update_age(self.down_age, self._down_sent[None])
         return msg.numpy().reshape(NUM_LIMBS, PAYLOAD_FLOATS), g, p
+
+    def withhold(self, limb: int) -> None:
+        """Limb `limb`'s packet that this step's gate chose was not published (the node's hard
+        budget cap refused it): that channel's age goes on as for a silent step."""
+        self._down_sent[limb] = False
+        self.down_age = message_cache.update_age(self._down_age_entering, self._down_sent[None])
 
 
 class CentralAgent:

@@ -41,13 +41,19 @@ def update_cache(cache, age, msg, g):
     """
     if isinstance(cache, np.ndarray):
         gf = np.asarray(g, dtype=cache.dtype)
-        new_cache = gf[..., None] * msg + (1.0 - gf[..., None]) * cache
-        new_age = np.where(gf > 0.5, 0.0, np.minimum(age + 1.0, AGE_CAP)).astype(age.dtype)
-        return new_cache, new_age
+        return gf[..., None] * msg + (1.0 - gf[..., None]) * cache, update_age(age, gf)
     gf = g.to(cache.dtype)
-    new_cache = gf.unsqueeze(-1) * msg + (1.0 - gf.unsqueeze(-1)) * cache
-    new_age = (1.0 - gf) * (age + 1.0).clamp(max=AGE_CAP)
-    return new_cache, new_age
+    return gf.unsqueeze(-1) * msg + (1.0 - gf.unsqueeze(-1)) * cache, update_age(age, gf)
+
+
+def update_age(age, g):
+    """The age half of eq. 8: 0 where g sent, else min(age + 1, AGE_CAP); numpy or torch.
+
+    A sender keeps its own channel's age with it (flycns_bridge.agents): in lockstep that record
+    equals the receiver's cache age, without a bit on the bus."""
+    if isinstance(age, np.ndarray):
+        return np.where(np.asarray(g) > 0.5, 0.0, np.minimum(age + 1.0, AGE_CAP)).astype(age.dtype)
+    return (1.0 - g.to(age.dtype)) * (age + 1.0).clamp(max=AGE_CAP)
 
 
 def encode_age(age):

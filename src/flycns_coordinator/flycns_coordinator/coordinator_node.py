@@ -107,6 +107,7 @@ class CoordinatorNode(Node):
             admitted = self.budgets[i].admit(bool(send[i]))
             if send[i] and not admitted:
                 refused |= 1 << i
+                self.agent.withhold(i)  # its own record of the channel's age: nothing went out
             if admitted:
                 packet = codec.encode(self.pub_down[i].new, msgs[i], episode=self.episode, step=step, limb=i,
                                       direction=Direction.DESCENDING)

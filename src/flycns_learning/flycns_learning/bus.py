@@ -14,11 +14,13 @@ Gate decisions are supplied by callables ``logits (B,4) -> g (B,4) float {0,1}``
     (gated DAgger, gated_dagger.py).
 
 A single ROS node runs its slice of the same sequence (see policies/README.md, "Bus step"):
-  limb i:       h, m_up, l_up = limb.ascend(o_i, [i]); g = gate_decision(mode, l_up[:, None],
+  limb i:       h, m_up, l_up = limb.ascend(o_i, [i][, age_up_i]); g = gate_decision(mode, l_up[:, None],
                 limbs=[i], direction=ASCENDING, ...); publish m_up iff g
-  coordinator:  update_cache with the packets received this step; coordinate(...);
+  coordinator:  update_cache with the packets received this step; coordinate(...[, age_down]);
                 g = gate_decision(mode, logit_down, direction=DESCENDING, ...); publish per limb
   limb i:       update_cache with the descending packet (if any); a = limb.act(h, m_bar, age)
+The bracketed ages are passed to routers that see their own channel's age (model.ModularDims.
+router_sees_age): the senders' records of it entering the step (flycns_bridge.agents).
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ import numpy as np
 import torch
 
 from flycns_bridge import gating
+from flycns_bridge.agents import router_ages
 from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS, Direction
 from flycns_bridge.message_cache import AGE_CAP, update_cache
 
@@ -114,11 +117,15 @@ def bus_step(limb, coordinator, limb_obs: torch.Tensor, global_obs: torch.Tensor
     """One batched control step; limb_obs (B,4,9), global_obs (B,12) raw observations."""
     b = limb_obs.shape[0]
     limb_id = torch.arange(NUM_LIMBS).repeat(b)
-    h, m_up, l_up = limb.ascend(limb_obs.reshape(b * NUM_LIMBS, -1), limb_id)
+    # routers that see their channel's age get it entering the step: the receivers' cache ages
+    # before this step's gates, which in lockstep are the senders' own records
+    h, m_up, l_up = limb.ascend(limb_obs.reshape(b * NUM_LIMBS, -1), limb_id,
+                                *router_ages(limb, state.up_age.reshape(b * NUM_LIMBS)))
     m_up, l_up = m_up.reshape(b, NUM_LIMBS, -1), l_up.reshape(b, NUM_LIMBS)
     g_up = gate_up(l_up)  # ascending gates FIRST ...
     up_msg, up_age = update_cache(state.up_msg, state.up_age, m_up, g_up)
-    _, m_down, l_down = coordinator.coordinate(global_obs, up_msg, up_age)  # ... on the updated cache
+    _, m_down, l_down = coordinator.coordinate(global_obs, up_msg, up_age,  # ... on the updated cache
+                                               *router_ages(coordinator, state.down_age))
     g_down = gate_down(l_down)
     down_msg, down_age = update_cache(state.down_msg, state.down_age, m_down, g_down)
     a = limb.act(h, down_msg.reshape(b * NUM_LIMBS, -1), down_age.reshape(b * NUM_LIMBS))

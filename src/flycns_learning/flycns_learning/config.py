@@ -123,6 +123,7 @@ class TrainConfig:
     update_threads: int = 2
     env_threads: int = 2
     noise_level: float = 1.0
+    router_sees_age: bool = False  # model.ModularDims.router_sees_age: routers see their own channel's age
     precision: str = "bf16"  # fp32 | bf16 (precision.py): network forward passes of rollouts, updates and DAgger
     compile_update: bool = True  # torch.compile the PPO loss (fuses the bus step's element-wise work; ~40 s once)
     # learning curves: every eval_every iterations (0: never) the current policy is exported and

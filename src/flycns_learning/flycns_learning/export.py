@@ -63,7 +63,7 @@ def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict,
                 num_limbs=NUM_LIMBS, payload_floats=PAYLOAD_FLOATS, bits_per_packet=BITS_PER_PACKET,
                 full_bits_per_step=FULL_BITS_PER_STEP, age_cap=AGE_CAP)
     if policy.kind == "modular":
-        dims.update(H=policy.dims.h, HG=policy.dims.hg)
+        dims.update(H=policy.dims.h, HG=policy.dims.hg, router_sees_age=policy.dims.router_sees_age)
     full = dict(dims=dims, source_commit=source_commit(), torch_version=torch.__version__,
                 exported_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
                 artifacts=sorted(p.name for p in out.glob("*.pt")))

@@ -9,6 +9,12 @@ the TorchScript methods of the export contract (see policies/README.md):
     CoordinatorModule.coordinate(global_obs (B,12), msg_up (B,4,32), age_up (B,4))
         -> (h_g (B,HG), msg_down (B,4,32), logit_down (B,4))
     CentralActor.forward(state (B,48)) -> action mean (B,12)
+
+With ``ModularDims.router_sees_age`` (AgeRouterLimbModule, AgeRouterCoordinatorModule) each router
+also sees its own channel's age entering the step, as the sender keeps it:
+
+    ascend(limb_obs, limb_id, age_up (B,) raw steps)
+    coordinate(global_obs, msg_up, age_up, age_down (B,4) raw steps)
 """
 from __future__ import annotations
 
@@ -19,14 +25,21 @@ import torch
 from torch import nn
 
 from flycns_bridge.bus_spec import NUM_LIMBS, PAYLOAD_FLOATS
+from flycns_bridge.methods import method as method_spec
 from flycns_bridge.message_cache import AGE_CAP
 from flycns_sim.observation import GLOBAL_OBS_DIM, LIMB_OBS_DIM, PRIVILEGED_DIM, STATE_DIM, split_observation
 
 from .bus import BusState, bus_step
-from .config import CommConfig
+from .config import CommConfig, TrainConfig
 from .precision import autocast
 
 NORM_CLIP = 10.0
+
+
+def age_input(age: torch.Tensor, cap: float) -> torch.Tensor:
+    """An age as the networks see it: flycns_bridge.message_cache.encode_age, written so that
+    TorchScript compiles it into the artifacts."""
+    return age.clamp(max=cap) / cap
 
 
 class FullPrecisionLinear(nn.Linear):
@@ -86,19 +99,25 @@ class ModularDims:
     router_hidden: int = 64
     motor_hidden: tuple[int, int] = (256, 128)
     router_init_bias: float = 3.0  # sigmoid(3) = 0.95: routers start near "always send"
+    # each router also sees its own channel's age (steps since that channel last sent, which the
+    # sender knows): a memoryless router cannot cap a silence (docs/experiments.md, issue 12 item 3)
+    router_sees_age: bool = False
 
 
 class LimbModule(nn.Module):
     """Shared limb encoder E, ascending message head M_up, ascending router R_up, motor head pi_A."""
 
+    ROUTER_AGE_INPUTS = 0  # extra router inputs after h (AgeRouterLimbModule: 1)
+
     def __init__(self, dims: ModularDims = ModularDims()):
         super().__init__()
+        self.router_sees_age = self.ROUTER_AGE_INPUTS > 0  # read by callers of the artifact (agents)
         self.register_buffer("obs_mean", torch.zeros(NUM_LIMBS, LIMB_OBS_DIM))
         self.register_buffer("obs_std", torch.ones(NUM_LIMBS, LIMB_OBS_DIM))
         self.norm_clip, self.age_cap, self.num_limbs = float(NORM_CLIP), float(AGE_CAP), int(NUM_LIMBS)
         self.encoder = mlp([LIMB_OBS_DIM + NUM_LIMBS, dims.limb_hidden, dims.h], out_act=True)
         self.msg_up = nn.Linear(dims.h, PAYLOAD_FLOATS)
-        self.router_up = mlp([dims.h, dims.router_hidden, 1])
+        self.router_up = mlp([dims.h + self.ROUTER_AGE_INPUTS, dims.router_hidden, 1])
         nn.init.constant_(self.router_up[-1].bias, dims.router_init_bias)
         self.motor = mlp([dims.h + PAYLOAD_FLOATS + 1, *dims.motor_hidden, 3])
         self.motor[-1].weight.data.mul_(0.1)  # small initial actions (scratch training)
@@ -108,29 +127,59 @@ class LimbModule(nn.Module):
 
     @torch.jit.export
     def ascend(self, limb_obs: torch.Tensor, limb_id: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h, msg = self.encode(limb_obs, limb_id)
+        return h, msg, self.router_up(h).squeeze(-1)
+
+    def encode(self, limb_obs: torch.Tensor, limb_id: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         x = ((limb_obs - self.obs_mean[limb_id]) / self.obs_std[limb_id]).clamp(-self.norm_clip, self.norm_clip)
         e = torch.nn.functional.one_hot(limb_id, self.num_limbs).to(x.dtype)
         h = self.encoder(torch.cat([x, e], dim=-1))
         # tanh keeps packet payloads bounded, whatever the cache holds
-        return h, torch.tanh(self.msg_up(h)), self.router_up(h).squeeze(-1)
+        return h, torch.tanh(self.msg_up(h))
 
     @torch.jit.export
     def act(self, h: torch.Tensor, msg_down: torch.Tensor, age_down: torch.Tensor) -> torch.Tensor:
-        age = age_down.clamp(max=self.age_cap) / self.age_cap  # = message_cache.encode_age
+        age = age_input(age_down, self.age_cap)
         return torch.tanh(self.motor(torch.cat([h, msg_down, age.unsqueeze(-1)], dim=-1)))
+
+
+class AgeRouterLimbModule(LimbModule):
+    """R_up([h, encode_age(age_up)]): the ascending router also sees how long ago this limb last
+    sent up (the limb's own record, entering the step), so it can learn to end a silence."""
+
+    ROUTER_AGE_INPUTS = 1
+
+    def forward(self, limb_obs: torch.Tensor, limb_id: torch.Tensor,
+                age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.ascend(limb_obs, limb_id, age_up)
+
+    @torch.jit.export
+    def ascend(self, limb_obs: torch.Tensor, limb_id: torch.Tensor,
+               age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        h, msg = self.encode(limb_obs, limb_id)
+        # the age column apart from h's, bias with h: a zero age column then gives exactly the
+        # first layer of a router without it (warm starts: widen_router_inputs)
+        first = self.router_up[0]
+        h_dim = h.shape[-1]
+        z = torch.nn.functional.linear(h, first.weight[:, :h_dim], first.bias)
+        z = z + torch.nn.functional.linear(age_input(age_up, self.age_cap).unsqueeze(-1), first.weight[:, h_dim:])
+        return h, msg, self.router_up[2](self.router_up[1](z)).squeeze(-1)
 
 
 class CoordinatorModule(nn.Module):
     """Coordinator F, descending message heads M_down (4 x 32), descending router R_down([h^G, e_i])."""
 
+    ROUTER_AGE_INPUTS = 0  # extra router inputs after [h^G, e_i] (AgeRouterCoordinatorModule: 1)
+
     def __init__(self, dims: ModularDims = ModularDims()):
         super().__init__()
+        self.router_sees_age = self.ROUTER_AGE_INPUTS > 0
         self.register_buffer("obs_mean", torch.zeros(GLOBAL_OBS_DIM))
         self.register_buffer("obs_std", torch.ones(GLOBAL_OBS_DIM))
         self.norm_clip, self.age_cap, self.num_limbs, self.payload = float(NORM_CLIP), float(AGE_CAP), int(NUM_LIMBS), int(PAYLOAD_FLOATS)
         self.trunk = mlp([GLOBAL_OBS_DIM + NUM_LIMBS * (PAYLOAD_FLOATS + 1), dims.coord_hidden, dims.hg], out_act=True)
         self.msg_down = nn.Linear(dims.hg, NUM_LIMBS * PAYLOAD_FLOATS)
-        self.router_down = mlp([dims.hg + NUM_LIMBS, dims.router_hidden, 1])
+        self.router_down = mlp([dims.hg + NUM_LIMBS + self.ROUTER_AGE_INPUTS, dims.router_hidden, 1])
         nn.init.constant_(self.router_down[-1].bias, dims.router_init_bias)
         self.register_buffer("limb_onehot", torch.eye(NUM_LIMBS))
 
@@ -139,19 +188,48 @@ class CoordinatorModule(nn.Module):
 
     @torch.jit.export
     def coordinate(self, global_obs: torch.Tensor, msg_up: torch.Tensor, age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        hg, m_down = self.global_messages(global_obs, msg_up, age_up)
+        return hg, m_down, self.route_down(self.router_down_first(hg))
+
+    def global_messages(self, global_obs: torch.Tensor, msg_up: torch.Tensor,
+                        age_up: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         b = global_obs.shape[0]
         x = ((global_obs - self.obs_mean) / self.obs_std).clamp(-self.norm_clip, self.norm_clip)
-        age = age_up.clamp(max=self.age_cap) / self.age_cap
-        hg = self.trunk(torch.cat([x, msg_up.reshape(b, -1), age], dim=-1))
-        m_down = torch.tanh(self.msg_down(hg)).reshape(b, self.num_limbs, self.payload)
-        # R_down([h^G, e_i]) for the four limbs: the first layer splits into W_h h^G, computed once
-        # per row, plus the limb's one-hot column W_e e_i, so no (B, 4, HG + 4) input is built
+        hg = self.trunk(torch.cat([x, msg_up.reshape(b, -1), age_input(age_up, self.age_cap)], dim=-1))
+        return hg, torch.tanh(self.msg_down(hg)).reshape(b, self.num_limbs, self.payload)
+
+    def router_down_first(self, hg: torch.Tensor) -> torch.Tensor:
+        """R_down's first layer on [h^G, e_i] for the four limbs, (B, 4, hidden): it splits into
+        W_h h^G, computed once per row, plus the limb's one-hot column W_e e_i, so no
+        (B, 4, HG + 4) input is built."""
         first = self.router_down[0]
         hg_dim = hg.shape[-1]
         z = torch.nn.functional.linear(hg, first.weight[:, :hg_dim]).unsqueeze(1)
-        z = z + torch.nn.functional.linear(self.limb_onehot, first.weight[:, hg_dim:], first.bias).unsqueeze(0)
-        logit_down = self.router_down[2](self.router_down[1](z)).squeeze(-1)
-        return hg, m_down, logit_down
+        return z + torch.nn.functional.linear(self.limb_onehot, first.weight[:, hg_dim:hg_dim + self.num_limbs],
+                                              first.bias).unsqueeze(0)
+
+    def route_down(self, z: torch.Tensor) -> torch.Tensor:
+        return self.router_down[2](self.router_down[1](z)).squeeze(-1)
+
+
+class AgeRouterCoordinatorModule(CoordinatorModule):
+    """R_down([h^G, e_i, encode_age(age_down_i)]): each descending router also sees how long ago
+    the coordinator last sent down to limb i (its own record, entering the step)."""
+
+    ROUTER_AGE_INPUTS = 1
+
+    def forward(self, global_obs: torch.Tensor, msg_up: torch.Tensor, age_up: torch.Tensor,
+                age_down: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.coordinate(global_obs, msg_up, age_up, age_down)
+
+    @torch.jit.export
+    def coordinate(self, global_obs: torch.Tensor, msg_up: torch.Tensor, age_up: torch.Tensor,
+                   age_down: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        hg, m_down = self.global_messages(global_obs, msg_up, age_up)
+        age_column = self.router_down[0].weight[:, -1:]  # a zero column: exactly the router without it
+        z = self.router_down_first(hg)
+        z = z + torch.nn.functional.linear(age_input(age_down, self.age_cap).unsqueeze(-1), age_column)
+        return hg, m_down, self.route_down(z)
 
 
 class CentralActor(nn.Module):
@@ -199,8 +277,9 @@ class Policy(nn.Module):
             self.central = CentralActor()
         else:
             self.dims = dims
-            self.limb = LimbModule(dims)
-            self.coordinator = CoordinatorModule(dims)
+            age = dims.router_sees_age
+            self.limb = (AgeRouterLimbModule if age else LimbModule)(dims)
+            self.coordinator = (AgeRouterCoordinatorModule if age else CoordinatorModule)(dims)
 
     @torch.no_grad()
     def sync_normalizers(self) -> None:
@@ -215,6 +294,31 @@ class Policy(nn.Module):
         self.limb.obs_std.copy_(ls)
         self.coordinator.obs_mean.copy_(gm)
         self.coordinator.obs_std.copy_(gs)
+
+
+def policy_for(cfg: TrainConfig) -> Policy:
+    """The policy a training config describes (its method's kind, the architecture options)."""
+    kind = "modular" if method_spec(cfg.method).modular else "central"
+    return Policy(kind, cfg.ppo.init_std, ModularDims(router_sees_age=cfg.router_sees_age))
+
+
+ROUTER_FIRST_LAYERS = ("limb.router_up.0.weight", "coordinator.router_down.0.weight")
+
+
+def widen_router_inputs(parent: dict[str, torch.Tensor], policy: Policy) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """A parent's state dict fitted to `policy` whose routers see their channel's age and the
+    parent's do not: each router's first layer gains a zero age column (its last input), so the
+    policy computes exactly what the parent did. Returns the new dict and one line per widened layer."""
+    target, state, lines = policy.state_dict(), dict(parent), []
+    for key in ROUTER_FIRST_LAYERS:
+        if key not in state or key not in target or state[key].shape == target[key].shape:
+            continue
+        old, extra = state[key], target[key].shape[1] - state[key].shape[1]
+        if old.shape[0] != target[key].shape[0] or extra != 1:
+            raise ValueError(f"{key}: {tuple(old.shape)} cannot become {tuple(target[key].shape)} by an age column")
+        state[key] = torch.cat([old, old.new_zeros(old.shape[0], extra)], dim=1)
+        lines.append(f"{key} {tuple(old.shape)} -> {tuple(state[key].shape)} (zero age column)")
+    return state, lines
 
 
 class ActorCritic:

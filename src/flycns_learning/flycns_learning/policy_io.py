@@ -11,13 +11,12 @@ from .checkpoint import load_checkpoint, slim_checkpoint
 from .config import TrainConfig
 from .connectome import P_BIO
 from .export import export_policy
-from .model import Policy
+from .model import Policy, policy_for
 
 
 def policy_from_checkpoint(path: str | pathlib.Path) -> tuple[Policy, dict]:
     ck = load_checkpoint(path)
-    cfg = TrainConfig.from_dict(ck["config"])
-    policy = Policy("modular" if method_spec(cfg.method).modular else "central", cfg.ppo.init_std)
+    policy = policy_for(TrainConfig.from_dict(ck["config"]))
     policy.load_state_dict(ck["policy"])
     policy.sync_normalizers()
     return policy, ck

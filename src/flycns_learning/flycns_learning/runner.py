@@ -28,7 +28,7 @@ from .checkpoint import load_checkpoint, save_checkpoint, truncate_progress
 from .config import PPOConfig, TrainConfig
 from .dagger import run_dagger
 from .gated_dagger import run_gated_dagger
-from .model import ActorCritic, Critic, Policy
+from .model import ActorCritic, Critic, policy_for, widen_router_inputs
 from .ppo import gate_log_prob, gaussian_log_prob, pi_lagrangian, ppo_losses, ppo_update
 from .storage import RolloutStorage, compute_gae
 
@@ -115,8 +115,8 @@ class Trainer:
         self.cfg, self.log = cfg, log
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        kind = "modular" if method_spec(cfg.method).modular else "central"
-        self.policy = Policy(kind, cfg.ppo.init_std)
+        self.policy = policy_for(cfg)
+        kind = self.policy.kind
         self.critic = Critic()
         self.ac = ActorCritic(self.policy, self.critic, cfg.comm, cfg.precision)
         self.loss_fn = torch.compile(ppo_losses, dynamic=False) if cfg.compile_update else ppo_losses
@@ -155,7 +155,11 @@ class Trainer:
 
     def _warm_start(self, path: str) -> None:
         ck = load_checkpoint(path)
-        missing, unexpected = self.policy.load_state_dict(ck["policy"], strict=False)
+        parent, widened = widen_router_inputs(ck["policy"], self.policy)
+        for line in widened:
+            self.log(f"warm start from {path}: router input widened for the channel's age, {line}; "
+                     "the policy computes what the parent did")
+        missing, unexpected = self.policy.load_state_dict(parent, strict=False)
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
         parent_method = ck.get("config", {}).get("method")

@@ -90,6 +90,8 @@ class LimbNode(Node):
         payload, send, _ = self.agent.ascend(state_msgs.limb_obs(msg), step)
         wanted, send = send, self.budget.admit(send)
         refused = (1 << self.limb) if wanted and not send else 0
+        if refused:
+            self.agent.withhold()  # its own record of the channel's age: nothing went out
         if send:
             packet = codec.encode(self.pub_up.new, payload, episode=self.episode, step=step, limb=self.limb,
                                   direction=Direction.ASCENDING)
