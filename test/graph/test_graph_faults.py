@@ -168,6 +168,15 @@ def test_a_killed_node_stops_the_whole_graph_with_its_name(tmp_path):
     assert summary["partial_episodes"] == [0] and summary["steps"] > 0
 
 
+def test_a_node_that_crashes_in_native_code_leaves_its_python_stack_in_the_report(tmp_path):
+    def segfault(procs):
+        next(p for p in procs if p.name == "limb_2").popen.send_signal(signal.SIGSEGV)
+
+    with pytest.raises(RuntimeError, match="(?s)limb_2 died.*Segmentation fault.*node_common.py"):
+        run(GraphConfig(policy=policy_dir("full"), out=tmp_path, steps=100000, timeout=120),
+            on_start=lambda procs: after_step_0(procs, 1.0, segfault))
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_stops_every_process(tmp_path, sig):
     env = dict(os.environ)

@@ -5,6 +5,7 @@ Imported only by the ROS nodes (it needs rclpy); the logic they wrap lives in RO
 """
 from __future__ import annotations
 
+import faulthandler
 import gc
 import heapq
 import importlib
@@ -371,6 +372,9 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
     A node that cannot start (bad parameter, missing policy) raises from its constructor:
     the message is printed and the process exits with status 2, without a traceback.
     """
+    # A crash in a C extension (rclpy's executor, MuJoCo, torch) then leaves every thread's Python
+    # stack in the node's log, which the launcher quotes when it reports the node's death.
+    faulthandler.enable()
     rclpy.init(args=args)
     node = None
     try:
