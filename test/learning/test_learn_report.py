@@ -234,3 +234,9 @@ def test_central_sends_no_packets_so_its_cost_cells_are_dashes(tmp_path):
     assert r["S"] == pytest.approx(0.9) and r["C"] is None and r["worst_block_bits"] is None
     cells = markdown_cells(report.table1_markdown(rows_for(tmp_path)), method="Central", budget="ref")
     assert cells["C (up / down)"] == "–" and cells["worst 8-reset C / limit"] == "–"
+
+
+def test_a_calibrated_periodic_policy_sits_in_the_row_of_the_budget_it_was_calibrated_at(tmp_path):
+    write_policy(tmp_path, "periodic_b025", method="periodic", budget=0.23985,
+                 evaluation=dict(held_out=eval_set([0.8] * 4)))
+    assert row(rows_for(tmp_path), method="periodic", budget="0.25")["S"] == pytest.approx(0.8)

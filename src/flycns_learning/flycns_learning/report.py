@@ -80,8 +80,17 @@ class Pooled:
     passed: bool | None
 
 
+TABLE_BUDGETS = (0.75, 0.50, 0.25, 0.10)
+# A PERIODIC policy's manifest budget is the mean of its calibrated rates, i.e. what the ASYM it was
+# calibrated from measured at the table budget (0.2399 at 25 %): it belongs to that budget's row.
+CALIBRATION_SLACK = 0.02
+
+
 def budget_label(method: str, budget: float | None) -> str:
-    return REFERENCE if method in ("central", "full") else f"{float(budget):.2f}"
+    if method in ("central", "full"):
+        return REFERENCE
+    near = min(TABLE_BUDGETS, key=lambda b: abs(b - float(budget)))
+    return f"{near if method == 'periodic' and abs(near - float(budget)) <= CALIBRATION_SLACK else float(budget):.2f}"
 
 
 def load_policies(folder: pathlib.Path) -> list[Policy]:
