@@ -37,11 +37,11 @@ def eval_set(scores, resets=16, noise=True, **summary_kw):
             for seed, s in zip(HELD_OUT_SEEDS, scores)}
 
 
-def write_policy(folder, name, method="flycns", budget=0.25, seed=0, evaluation=None):
+def write_policy(folder, name, method="flycns", budget=0.25, seed=0, evaluation=None, **extra):
     d = folder / name
     d.mkdir(parents=True)
     manifest = dict(method=method, budget=budget, seed=seed, env_steps=dict(total=25_006_080),
-                    wall_time_s=dict(ppo=5230.9, pretrain=661.6), evaluation=evaluation or {})
+                    wall_time_s=dict(ppo=5230.9, pretrain=661.6), evaluation=evaluation or {}, **extra)
     (d / "manifest.json").write_text(json.dumps(manifest))
 
 
@@ -49,8 +49,8 @@ def rows_for(folder):
     return report.table1_rows(report.load_policies(folder), report.read_paper(PAPER))
 
 
-def row(rows, method="flycns", budget="0.25", mode="O"):
-    (r,) = [r for r in rows if (r["method"], r["budget"], r["mode"]) == (method, budget, mode)]
+def row(rows, method="flycns", budget="0.25", mode="O", variant=""):
+    (r,) = [r for r in rows if (r["method"], r["budget"], r["mode"], r["variant"]) == (method, budget, mode, variant)]
     return r
 
 
@@ -240,3 +240,16 @@ def test_a_calibrated_periodic_policy_sits_in_the_row_of_the_budget_it_was_calib
     write_policy(tmp_path, "periodic_b025", method="periodic", budget=0.23985,
                  evaluation=dict(held_out=eval_set([0.8] * 4)))
     assert row(rows_for(tmp_path), method="periodic", budget="0.25")["S"] == pytest.approx(0.8)
+
+
+def test_a_remedy_of_the_same_method_budget_and_seed_gets_rows_of_its_own_without_the_papers_numbers(tmp_path):
+    write_policy(tmp_path, "flycns_b025", evaluation=dict(held_out=eval_set([0.7] * 4)))
+    write_policy(tmp_path, "flycns_b025_age", evaluation=dict(held_out=eval_set([0.8] * 4)),
+                 dims=dict(router_sees_age=True))
+    rows = rows_for(tmp_path)
+    base, age = row(rows), row(rows, variant="age routers")
+    assert base["S"] == pytest.approx(0.7) and base["train_seeds"] == 1 and base["paper_S"] is not None
+    assert age["S"] == pytest.approx(0.8) and age["policies"] == "flycns_b025_age" and age["paper_S"] is None
+    names = [(r["method"], r["variant"]) for r in rows if r["budget"] == "0.25" and r["mode"] == "O"]
+    assert names.index(("flycns", "age routers")) > names.index(("periodic", ""))  # beneath the base rows
+    assert markdown_cells(report.table1_markdown(rows), method="FlyCNS + age routers")["S"].startswith("0.800")

@@ -15,7 +15,8 @@ Reads policies/*/manifest.json (not policies/archive/), sweep/curves/*.csv and t
 `<!-- report:table1 end -->` markers with the tables and figure links; the rest is left as it is.
 A method x budget with several training seeds (the manifests' `seed`) reports S as mean +- sample
 sd over the seeds, as the paper does; with one seed the sd is over its held-out evaluation seeds,
-and marked so.
+and marked so. A remedy of issue 12 item 3 (a router or gate change a manifest records, `REMEDIES`) is a
+recipe of its own: its policies get rows of their own beneath the method's, without the paper's numbers.
 """
 from __future__ import annotations
 
@@ -46,8 +47,14 @@ SD_OVER_TRAINING = "training seeds"
 CURVE_METHODS = ("flycns", "asym", "periodic")
 PAPER_SEEDS = 3  # the paper's training seeds per method x budget: its pass column counts of these
 
+# What a manifest records of a remedy for learned gating (issue 12 item 3): name -> test on the manifest.
+REMEDIES = {
+    "age routers": lambda m: bool(m.get("dims", {}).get("router_sees_age", False)),
+    "diffused gate": lambda m: m.get("gates", {}).get("mode") == "diffused",
+}
+
 TABLE1_COLUMNS = (
-    "method", "budget", "mode", "policies", "train_seeds", "S", "S_sd", "S_sd_over", "C", "C_up", "C_down",
+    "method", "variant", "budget", "mode", "policies", "train_seeds", "S", "S_sd", "S_sd_over", "C", "C_up", "C_down",
     "pass", "pass_of", "R_v", "NS_pct", "e_v", "e_w", "falls", "resets", "worst_block_bits", "bit_limit",
     *(f"{key.removeprefix('held_out_')}_{field}" for key in EXTRAS for field in ("S", "falls", "resets")),
     "paper_S", "paper_S_sd", "paper_C", "paper_C_up", "paper_C_down", "paper_pass", "interactions", "interactions_ppo", "wall_s",
@@ -62,6 +69,7 @@ class Policy:
     budget: str  # "0.25"; REFERENCE for Central and FULL
     seed: int
     manifest: dict
+    variant: str = ""  # variant_of(manifest): "" for the table's own recipe
 
     @property
     def evaluation(self) -> dict:
@@ -93,13 +101,22 @@ def budget_label(method: str, budget: float | None) -> str:
     return f"{near if method == 'periodic' and abs(near - float(budget)) <= CALIBRATION_SLACK else float(budget):.2f}"
 
 
+def variant_of(manifest: dict) -> str:
+    """The remedies a policy was trained with, joined by " + "; "" for the base recipe."""
+    return " + ".join(name for name, has in REMEDIES.items() if has(manifest))
+
+
+def method_label(method: str, variant: str) -> str:
+    return PAPER_METHOD[method] + (f" + {variant}" if variant else "")
+
+
 def load_policies(folder: pathlib.Path) -> list[Policy]:
     """One level down only: policies/archive/NAME/ holds replaced runs, which are not in the table."""
     out = []
     for path in sorted(folder.glob("*/manifest.json")):
         m = json.loads(path.read_text())
         out.append(Policy(path.parent.name, m["method"], budget_label(m["method"], m.get("budget")),
-                          int(m.get("seed", 0)), m))
+                          int(m.get("seed", 0)), m, variant_of(m)))
     return out
 
 
@@ -216,8 +233,9 @@ def _training_cost(policies: list[Policy]) -> dict:
                 interactions_ppo=None if steps["ppo"] is None else round(steps["ppo"]), wall_s=_round(_mean(walls), 1))
 
 
-def table1_row(method: str, budget: str, mode: str, policies: list[Policy], paper: dict) -> dict:
-    """One Table I row from the held-out scores of every training seed (one policy each) of method x budget."""
+def table1_row(method: str, budget: str, mode: str, policies: list[Policy], paper: dict, variant: str = "") -> dict:
+    """One Table I row from the held-out scores of every training seed (one policy each) of method x budget
+    (x variant: a remedy's rows carry no paper numbers, the paper has no such method)."""
     scored = [s for p in policies if "held_out" in p.evaluation if (s := pool(p.evaluation["held_out"], mode))]
     s_mean, s_sd, sd_over = _s_mean_sd(scored)
     on_bus = all(method_spec(p.manifest["method"]).modular for p in policies)  # Central sends no packets
@@ -226,7 +244,7 @@ def table1_row(method: str, budget: str, mode: str, policies: list[Policy], pape
     blocks = [s.worst_block for s in scored]
     limit = (1.0 if budget == REFERENCE else float(budget)) * FULL_BITS_PER_STEP
     some = bool(scored)
-    row = dict(method=method, budget=budget, mode=MODES[mode], policies=" ".join(p.name for p in policies),
+    row = dict(method=method, variant=variant, budget=budget, mode=MODES[mode], policies=" ".join(p.name for p in policies),
                train_seeds=len(scored), S=_round(s_mean), S_sd=_round(s_sd), S_sd_over=sd_over,
                C=_round(None if up is None or down is None else up + down, 1), C_up=_round(up, 1),
                C_down=_round(down, 1))
@@ -238,32 +256,34 @@ def table1_row(method: str, budget: str, mode: str, policies: list[Policy], pape
                worst_block_bits=_round(max(blocks), 1) if some and on_bus and None not in blocks else None,
                bit_limit=round(limit) if up is not None else None)
     row.update(_extras(policies, mode))
-    row.update(_paper_columns(paper.get((method, budget, MODES[mode]))))
+    row.update(_paper_columns(None if variant else paper.get((method, budget, MODES[mode]))))
     row.update(_training_cost(policies))
     return row
 
 
-def _row_order(key: tuple[str, str]) -> tuple:
-    method, budget = key
-    return (budget != REFERENCE, -float(budget) if budget != REFERENCE else 0.0, list(PAPER_METHOD).index(method))
+def _row_order(key: tuple[str, str, str]) -> tuple:
+    method, budget, variant = key
+    return (budget != REFERENCE, -float(budget) if budget != REFERENCE else 0.0, variant != "",
+            list(PAPER_METHOD).index(method), variant)
 
 
 def table1_rows(policies: list[Policy], paper: dict) -> list[dict]:
-    """Every method x budget that has a policy or a paper row, both modes; paper order (ref, then 75 % down)."""
-    groups: dict[tuple[str, str], list[Policy]] = {(m, b): [] for m, b, _ in paper}
+    """Every method x budget that has a policy or a paper row, both modes; paper order (ref, then 75 % down),
+    a budget's remedy rows after its base rows."""
+    groups: dict[tuple[str, str, str], list[Policy]] = {(m, b, ""): [] for m, b, _ in paper}
     for p in policies:
-        groups.setdefault((p.method, p.budget), []).append(p)
+        groups.setdefault((p.method, p.budget, p.variant), []).append(p)
     rows = []
-    for m, b in sorted(groups, key=_row_order):
-        seeds = _unique_seeds(groups[(m, b)])
-        rows += [table1_row(m, b, mode, seeds, paper) for mode in MODES]
+    for m, b, v in sorted(groups, key=_row_order):
+        seeds = _unique_seeds(groups[(m, b, v)])
+        rows += [table1_row(m, b, mode, seeds, paper, v) for mode in MODES]
     return rows
 
 
 def validation_rows(policies: list[Policy]) -> list[dict]:
     """Every stored score that is not held out, one row per policy x set x mode."""
     rows = []
-    for p in sorted(policies, key=lambda p: (_row_order((p.method, p.budget)), p.name)):
+    for p in sorted(policies, key=lambda p: (_row_order((p.method, p.budget, p.variant)), p.name)):
         for key, entry in p.evaluation.items():
             if key.startswith("held_out"):
                 continue
@@ -343,7 +363,7 @@ def table1_markdown(rows: list[dict]) -> str:
             "paper C (up / down)", "paper pass", "interactions (PPO), wall per run"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [PAPER_METHOD[r["method"]], budget_display(r["budget"]),
+        cells = [method_label(r["method"], r["variant"]), budget_display(r["budget"]),
                  r["mode"], r["policies"] or "–", _s_cell(r), _bits(r["C"], r["C_up"], r["C_down"]),
                  _ratio(r["pass"], r["pass_of"]), _num(r["R_v"], 3), _num(r["NS_pct"], 2), _num(r["e_v"], 3),
                  _num(r["e_w"], 3), _ratio(r["falls"], r["resets"]), _worst_cell(r),

@@ -33,7 +33,8 @@ def _draw_mode(ax, rows: list[dict]) -> None:
     for r in rows:
         color = _color(r["method"])
         if r["S"] is not None and r["C"] is not None:
-            ax.errorbar(r["C"], r["S"], yerr=r["S_sd"] or 0.0, fmt="o", color=color, capsize=3, zorder=3)
+            ax.errorbar(r["C"], r["S"], yerr=r["S_sd"] or 0.0, fmt="^" if r["variant"] else "o", color=color,
+                        capsize=3, zorder=3)
             ax.annotate(budget_display(r["budget"]), (r["C"], r["S"]),
                         textcoords="offset points", xytext=(5, 4), fontsize=7, color=color)
         elif r["S"] is not None:  # Central has no bus: its S is a level, not a point
@@ -59,6 +60,7 @@ def plot_s_vs_bits(rows: list[dict], path: pathlib.Path) -> pathlib.Path:
     methods = [m for m in PAPER_METHOD if any(r["method"] == m for r in rows)]
     handles = [Line2D([], [], color=_color(m), marker="o", lw=0, label=PAPER_METHOD[m]) for m in methods]
     handles += [Line2D([], [], color="k", marker="o", lw=0, label="ours, held-out"),
+                Line2D([], [], color="k", marker="^", lw=0, label="ours, a remedy (item 3)"),
                 Line2D([], [], color="k", marker="s", markerfacecolor="none", lw=0, label="paper"),
                 Line2D([], [], color="k", lw=1.0, label="Central, ours (no bus)"),
                 Line2D([], [], color="k", lw=1.0, ls=":", label="Central, paper")]
