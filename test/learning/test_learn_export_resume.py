@@ -200,3 +200,15 @@ def test_an_export_from_refreshed_scripted_modules_equals_a_fresh_one(tmp_path):
     obs, ids = torch.randn(3, 9), torch.tensor([0, 2, 3])
     outs = [torch.jit.load(str(tmp_path / d / "limb.pt")).ascend(obs, ids)[1] for d in ("refreshed", "fresh")]
     torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)
+
+
+def test_manifest_text_keeps_every_value_and_puts_a_list_of_numbers_on_one_line():
+    from flycns_learning.export import manifest_text
+
+    manifest = dict(gates=dict(mode="stochastic", p_min=0.0), empty=dict(), none=[],
+                    evaluation=dict(held_out={"1000": dict(per_reset=dict(S=[0.91, 0.5, None], completed=[True, False]))}),
+                    nested=[dict(a=1), [1, 2]])
+    text = manifest_text(manifest)
+    assert json.loads(text) == manifest
+    assert '"S": [0.91, 0.5, null]' in text and '"completed": [true, false]' in text
+    assert manifest_text(dict(a=dict(b=1))) == json.dumps(dict(a=dict(b=1)), indent=1)

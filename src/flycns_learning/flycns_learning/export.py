@@ -68,5 +68,17 @@ def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict,
                 exported_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
                 artifacts=sorted(p.name for p in out.glob("*.pt")))
     full.update(manifest)
-    (out / "manifest.json").write_text(json.dumps(full, indent=1, default=str))
+    (out / "manifest.json").write_text(manifest_text(full))
     return out
+
+
+def manifest_text(value, depth: int = 0) -> str:
+    """JSON as json.dumps(indent=1) writes it, except that a list of scalars stays on one line: the
+    evaluation suite's per-reset records would otherwise take a line per number."""
+    pad, inner = " " * depth, " " * (depth + 1)
+    if isinstance(value, dict) and value:
+        items = (f"{inner}{json.dumps(str(k))}: {manifest_text(v, depth + 1)}" for k, v in value.items())
+        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (dict, list, tuple)) for v in value):
+        return "[\n" + ",\n".join(inner + manifest_text(v, depth + 1) for v in value) + "\n" + pad + "]"
+    return json.dumps(value, default=str)

@@ -10,7 +10,7 @@ from flycns_bridge.methods import method as method_spec
 from .checkpoint import load_checkpoint, slim_checkpoint
 from .config import TrainConfig
 from .connectome import P_BIO
-from .export import export_policy
+from .export import export_policy, manifest_text
 from .model import Policy, policy_for
 
 
@@ -64,7 +64,7 @@ def write_manifest(policy_dir: str | pathlib.Path, manifest: dict) -> None:
     path = pathlib.Path(policy_dir) / "manifest.json"
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(json.dumps(manifest, indent=1, default=str))
+        tmp.write_text(manifest_text(manifest))
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
