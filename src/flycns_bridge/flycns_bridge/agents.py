@@ -12,7 +12,10 @@ The agents take the exported TorchScript modules and a `GateSpec`; they know not
 Each sender also keeps its own channels' ages (steps since it last sent on them, with the cache's
 rule, message_cache.update_age): the limb its ascending channel, the coordinator its four
 descending ones. Routers that see their channel's age (policies/README.md) are given these; in
-lockstep they equal the receivers' cache ages, with no bit on the bus.
+lockstep they equal the receivers' cache ages, with no bit on the bus. Under a diffused gate
+(gating.CREDIT_MODES) each sender likewise keeps its channels' credits (gating.update_credit),
+reset per episode to gating.initial_credit; a packet the hard budget cap refused is not sent for
+the credit either.
 """
 from __future__ import annotations
 
@@ -22,6 +25,7 @@ import numpy as np
 
 from . import message_cache
 from .bus_spec import JOINTS_PER_LIMB, NUM_LIMBS, PAYLOAD_FLOATS, Direction
+from . import gating
 from .gating import GateSpec
 
 
@@ -82,6 +86,10 @@ class LimbAgent:
         self.down_cache, self.down_age = cache[:, 0], age[:, 0]  # (1, 32), (1,)
         self.up_age = age[:, 0].copy()  # (1,): this limb's own record of its ascending channel
         self._up_age_entering = self.up_age
+        # (1,) its credit (diffused gates only), and the credit and p_eff entering this step's
+        # decision, from which withhold() redoes the update with nothing sent
+        self.up_credit = gating.initial_credit(self._limbs, Direction.ASCENDING) if self.gate.keeps_credit else None
+        self._up_credit_entering, self._up_p = self.up_credit, None
         self._h = None
 
     def ascend(self, limb_obs: np.ndarray, step: int) -> tuple[np.ndarray, bool, float]:
@@ -91,14 +99,21 @@ class LimbAgent:
             obs = torch.from_numpy(np.asarray(limb_obs, dtype=np.float32).reshape(1, -1))
             ages = router_ages(self.module, torch.from_numpy(self.up_age))
             self._h, msg, logit = self.module.ascend(obs, self._limb_id, *ages)
-        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING)
+        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING,
+                                credit=self.up_credit)
         self._up_age_entering, self.up_age = self.up_age, message_cache.update_age(self.up_age, g)
+        if self.up_credit is not None:
+            self._up_credit_entering, self._up_p = self.up_credit, p
+            self.up_credit = gating.update_credit(self.up_credit, p, g)
         return msg.numpy().reshape(PAYLOAD_FLOATS), bool(g[0]), float(p[0])
 
     def withhold(self) -> None:
         """The packet this step's gate chose was not published (the node's hard budget cap
-        refused it): the channel's age goes on as for a silent step."""
-        self.up_age = message_cache.update_age(self._up_age_entering, np.zeros(1, dtype=bool))
+        refused it): the channel's age and credit go on as for a silent step."""
+        silent = np.zeros(1, dtype=bool)
+        self.up_age = message_cache.update_age(self._up_age_entering, silent)
+        if self.up_credit is not None:
+            self.up_credit = gating.update_credit(self._up_credit_entering, self._up_p, silent)
 
     def receive_descending(self, msg: np.ndarray | None) -> None:
         """Update the descending cache: `msg` if a packet arrived this step, else None."""
@@ -139,6 +154,10 @@ class CoordinatorAgent:
         self.up_cache, self.up_age = message_cache.initial_cache(1)  # (1, 4, 32), (1, 4)
         self.down_age = self.up_age.copy()  # (1, 4): its own record of the four descending channels
         self._down_age_entering, self._down_sent = self.down_age, np.zeros(NUM_LIMBS, dtype=bool)
+        # (4,) the four descending credits (diffused gates only), as LimbAgent keeps its one
+        self.down_credit = (gating.initial_credit(self._limbs, Direction.DESCENDING) if self.gate.keeps_credit
+                            else None)
+        self._down_credit_entering, self._down_p = self.down_credit, None
 
     def receive_ascending(self, msgs: dict[int, np.ndarray]) -> None:
         """Update the four ascending caches with this step's packets, keyed by limb."""
@@ -158,16 +177,22 @@ class CoordinatorAgent:
                 obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age),
                 *router_ages(self.module, torch.from_numpy(self.down_age))
             )
-        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.DESCENDING)
+        g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.DESCENDING,
+                                credit=self.down_credit)
         self._down_age_entering, self._down_sent = self.down_age, g.copy()
         self.down_age = message_cache.update_age(self.down_age, self._down_sent[None])
+        if self.down_credit is not None:
+            self._down_credit_entering, self._down_p = self.down_credit, p
+            self.down_credit = gating.update_credit(self.down_credit, p, self._down_sent)
         return msg.numpy().reshape(NUM_LIMBS, PAYLOAD_FLOATS), g, p
 
     def withhold(self, limb: int) -> None:
         """Limb `limb`'s packet that this step's gate chose was not published (the node's hard
-        budget cap refused it): that channel's age goes on as for a silent step."""
+        budget cap refused it): that channel's age and credit go on as for a silent step."""
         self._down_sent[limb] = False
         self.down_age = message_cache.update_age(self._down_age_entering, self._down_sent[None])
+        if self.down_credit is not None:
+            self.down_credit = gating.update_credit(self._down_credit_entering, self._down_p, self._down_sent)
 
 
 class CentralAgent:

@@ -10,6 +10,23 @@ Modes (``GateMode``):
   * ``deterministic`` -- send iff ``p_eff >= 0.5`` (no randomness at all).
   * ``periodic``      -- a fixed schedule ``periodic_send(step, limb, direction, rate)``; the router
                          logits are ignored.
+  * ``diffused``      -- error diffusion: each channel's sender keeps a credit c (a float, no bit
+                         on the bus) and sends iff ``u < clip(c + p_eff, 0, 1)`` (the same u as
+                         ``stochastic``), then ``c <- c + p_eff - g``. The packets sent track the
+                         running sum of p_eff within one packet per channel (c stays in (-1, 1)),
+                         so a router's rate arrives as regular gaps, not a coin's geometric ones
+                         (docs/experiments.md, "Why learned gating trails").
+  * ``diffused_deterministic`` -- the threshold form of ``diffused``: send iff ``c + p_eff >= 1``
+                         (what a diffused policy's "deterministic" evaluation runs,
+                         ``deterministic_form``). At a constant p_eff = r it is PERIODIC's
+                         schedule at rate r on every step but step 0 (``initial_credit``).
+
+Credit (``diffused`` modes): ``initial_credit`` gives c at episode start, PERIODIC's phase
+phi(limb, direction), so the channels keep PERIODIC's stagger. Step 0 follows the same rule as
+every other step (nothing is forced, unlike PERIODIC's step 0): the rule, and so PPO's
+log-probability, is the same at every step, and the first packet comes no later than a regular
+gap would bring it. A packet that was decided but not published (the hard budget cap) is not
+sent for the credit: ``update_credit`` with g = 0, so the channel still owes it.
 
 The effective send probability mixes in a floor used by the training curriculum:
 ``p_eff = p_min + (1 - p_min) * sigmoid(logit)``; at deployment p_min is the value recorded in the
@@ -41,6 +58,18 @@ class GateMode(str, Enum):
     STOCHASTIC = "stochastic"
     DETERMINISTIC = "deterministic"
     PERIODIC = "periodic"
+    DIFFUSED = "diffused"
+    DIFFUSED_DETERMINISTIC = "diffused_deterministic"
+
+
+# The modes whose senders keep a credit per channel (passed to gate_decision as `credit`).
+CREDIT_MODES = (GateMode.DIFFUSED, GateMode.DIFFUSED_DETERMINISTIC)
+
+
+def deterministic_form(mode: GateMode | str) -> GateMode:
+    """The no-randomness version of a mode: the threshold form for ``diffused`` (its credit still
+    decides), ``deterministic`` (p_eff >= 0.5) for the others."""
+    return GateMode.DIFFUSED_DETERMINISTIC if GateMode(mode) in CREDIT_MODES else GateMode.DETERMINISTIC
 
 
 def _sigmoid(x):
@@ -68,6 +97,35 @@ def gate_uniforms(seed: int, episode_ids, steps, direction: int, num_limbs: int 
     return counter_rng.uniform(GATE_STREAM, int(seed), ep, st, limbs, int(direction))
 
 
+def periodic_phase(limbs, direction: int) -> np.ndarray:
+    """phi(limb, direction) = ((limb + 0.5 * direction) / NUM_LIMBS) mod 1: PERIODIC's phase offset,
+    which staggers the four limbs and interleaves the two directions."""
+    return np.mod((np.asarray(limbs, dtype=np.int64) + 0.5 * int(direction)) / NUM_LIMBS, 1.0)
+
+
+def initial_credit(limbs, direction: int) -> np.ndarray:
+    """A diffused channel's credit at episode start (float64, the shape of `limbs`): phi(limb,
+    direction), so the threshold form at a constant rate is PERIODIC's schedule."""
+    return periodic_phase(limbs, direction).astype(np.float64)
+
+
+def diffused_probability(credit, p):
+    """q = clip(c + p_eff, 0, 1): the diffused gate's send probability; numpy or torch (gradient of p
+    where not clipped)."""
+    if isinstance(p, np.ndarray) or np.isscalar(p):
+        return np.clip(np.asarray(credit, dtype=np.float64) + p, 0.0, 1.0)
+    return (credit.to(p.dtype) + p).clamp(0.0, 1.0)
+
+
+def update_credit(credit, p, g):
+    """c <- c + p_eff - g for a diffused channel; numpy (float64) or torch (credit's dtype).
+
+    g is what was published: a packet the hard budget cap refused counts as 0 (it stays owed)."""
+    if isinstance(credit, np.ndarray):
+        return credit + np.asarray(p, dtype=np.float64) - np.asarray(g, dtype=np.float64)
+    return credit + p.to(credit.dtype) - g.to(credit.dtype)
+
+
 def periodic_send(steps, limbs, direction: int, rate: float) -> np.ndarray:
     """Fixed schedule: send when the phase-shifted counter ``step * rate + phi`` crosses an integer.
 
@@ -81,7 +139,7 @@ def periodic_send(steps, limbs, direction: int, rate: float) -> np.ndarray:
     limbs = np.asarray(limbs, dtype=np.int64)
     if rate >= 1.0:
         return np.ones(np.broadcast(steps, limbs).shape, dtype=bool)
-    phi = np.mod((limbs + 0.5 * int(direction)) / NUM_LIMBS, 1.0)
+    phi = periodic_phase(limbs, direction)
     now = np.floor((steps + 1) * rate + phi)
     before = np.floor(steps * rate + phi)
     return (now > before) | (steps == 0)
@@ -98,12 +156,15 @@ def gate_decision(
     direction: int = Direction.ASCENDING,
     rate: float = 1.0,
     limbs=None,
+    credit=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Send decisions g (bool, (B, L)) and the effective probability p_eff (float64, (B, L)).
 
     logit: (B, L) router logits (ignored by FULL and PERIODIC; may be None for them, then
     episode_ids/steps give the batch shape). limbs: which limb index each column is (default
     0..L-1) -- a single limb node passes its own index with L = 1.
+    credit: (B, L) the channels' credits entering the step (CREDIT_MODES only; the caller advances
+    it with update_credit(credit, p_eff, g)).
     For FULL and PERIODIC, p_eff is reported as 1 and as the schedule's g respectively.
     """
     mode = GateMode(mode)
@@ -125,9 +186,18 @@ def gate_decision(
     p = gate_probability(logit, p_min)
     if mode is GateMode.DETERMINISTIC:
         return p >= 0.5, p
+    if mode in CREDIT_MODES:
+        if credit is None:
+            raise ValueError(f"gate mode {mode.value!r} needs the channels' credit")
+        credit = np.broadcast_to(np.asarray(credit, dtype=np.float64), shape)
+        if mode is GateMode.DIFFUSED_DETERMINISTIC:
+            return credit + p >= 1.0, p
+        p_send = diffused_probability(credit, p)
+    else:
+        p_send = p
     ep = np.asarray(episode_ids, dtype=np.int64).reshape(-1, 1)
     u = counter_rng.uniform(GATE_STREAM, int(seed), ep, steps_a, limbs_a, int(direction))
-    return u < p, p
+    return u < p_send, p
 
 
 def bernoulli_log_prob(g, p, eps: float = 1e-6):
@@ -155,15 +225,22 @@ class GateSpec:
     seed: int = 0
     rate: float = 1.0  # PERIODIC only
 
-    def decide_batch(self, logit: np.ndarray | None, episode_ids, steps, direction: int, limbs=None
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        """gate_decision for a batch: logit (B, L) or None, episode_ids and steps (B,)."""
+    @property
+    def keeps_credit(self) -> bool:
+        """Whether its senders keep a credit per channel (CREDIT_MODES)."""
+        return self.mode in CREDIT_MODES
+
+    def decide_batch(self, logit: np.ndarray | None, episode_ids, steps, direction: int, limbs=None,
+                     credit=None) -> tuple[np.ndarray, np.ndarray]:
+        """gate_decision for a batch: logit (B, L) or None, episode_ids and steps (B,), credit (B, L)."""
         return gate_decision(self.mode, logit, p_min=self.p_min, seed=self.seed, episode_ids=episode_ids, steps=steps,
-                             direction=int(direction), rate=self.rate, limbs=limbs)
+                             direction=int(direction), rate=self.rate, limbs=limbs, credit=credit)
 
     def decide(self, logit: np.ndarray | None, episode: int, step: int, limbs: np.ndarray,
-               direction: Direction) -> tuple[np.ndarray, np.ndarray]:
-        """Send decisions and effective probabilities for `limbs` (1-D) at one step of one episode."""
+               direction: Direction, credit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Send decisions and effective probabilities for `limbs` (1-D) at one step of one episode
+        (credit: the limbs' credits, 1-D, for CREDIT_MODES)."""
         g, p = self.decide_batch(None if logit is None else np.asarray(logit, dtype=np.float64).reshape(1, -1),
-                                 np.array([episode]), np.array([step]), direction, limbs)
+                                 np.array([episode]), np.array([step]), direction, limbs,
+                                 None if credit is None else np.asarray(credit, dtype=np.float64).reshape(1, -1))
         return g.reshape(-1), p.reshape(-1)

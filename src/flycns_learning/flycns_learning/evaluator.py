@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from flycns_bridge.bus_spec import NUM_LIMBS
-from flycns_bridge.gating import GateMode
+from flycns_bridge.gating import GateMode, deterministic_form
 from flycns_bridge.policy import load_policy
 from flycns_sim.config import Go1EnvConfig
 from flycns_sim.episode import MODES
@@ -38,10 +38,13 @@ RECORD_KEYS = ("per_reset", "send_rate_up", "send_rate_down")
 
 
 def load_controller(policy_dir: str | pathlib.Path, gate_mode: str | None = None) -> PolicyController:
-    """Controller for a policy folder; gate_mode overrides the manifest's (e.g. "deterministic")."""
+    """Controller for a policy folder; gate_mode overrides the manifest's (e.g. "deterministic":
+    for a diffused policy its threshold form, gating.deterministic_form)."""
     policy = load_policy(policy_dir)
     if gate_mode is not None:
         mode = GateMode(gate_mode)
+        if mode is GateMode.DETERMINISTIC:
+            mode = deterministic_form(policy.gate_up.mode)
         policy = replace(policy, gate_up=replace(policy.gate_up, mode=mode),
                          gate_down=replace(policy.gate_down, mode=mode))
     return PolicyController(policy)

@@ -45,10 +45,14 @@ class RecordingGate:
     fixed_logit: np.ndarray | None = None  # (4,) a coin per limb: decided on instead of the router's logit
     decisions: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
+    @property
+    def keeps_credit(self) -> bool:
+        return self.spec.keeps_credit
+
     def decide(self, logit: np.ndarray, episode: int, step: int, limbs: np.ndarray,
-               direction: Direction) -> tuple[np.ndarray, np.ndarray]:
+               direction: Direction, credit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         used = logit if self.fixed_logit is None else self.fixed_logit[np.asarray(limbs)].reshape(np.shape(logit))
-        g, p = self.spec.decide(used, episode, step, limbs, direction)
+        g, p = self.spec.decide(used, episode, step, limbs, direction, credit)
         row = self.decisions.setdefault((episode, step), np.full((3, NUM_LIMBS), np.nan))
         row[:, np.asarray(limbs)] = np.asarray(logit, np.float64).reshape(-1), p, g
         return g, p
