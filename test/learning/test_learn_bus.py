@@ -87,8 +87,8 @@ def test_descending_routers_see_the_updated_ascending_cache():
         return orig(g, m, a)
 
     coord.coordinate = spy
-    ones = lambda l: torch.ones_like(l)
-    zeros = lambda l: torch.zeros_like(l)
+    ones = lambda l, credit: (torch.ones_like(l), None)
+    zeros = lambda l, credit: (torch.zeros_like(l), None)
     out = bus_step(limb, coord, lo, go, state, ones, zeros)
     _, m_up, _ = limb.ascend(lo.reshape(b * 4, 9), torch.arange(4).repeat(b))
     torch.testing.assert_close(seen["msg"], m_up.reshape(b, 4, 32))

@@ -38,8 +38,9 @@ def test_straight_through_gates_send_as_drawn_and_pass_the_probability_gradient(
     logits = torch.tensor([[-1.0, 0.0, 1.0, 2.0]], requires_grad=True)
     u = torch.tensor([[0.5, 0.4, 0.9, 0.1]])
     gates = StraightThroughGates(u)
-    g = gates(logits)
+    g, credit = gates(logits)
     assert g.tolist() == [[0.0, 1.0, 0.0, 1.0]]  # u < sigmoid(logit)
+    assert credit is None  # no credit without a diffused gate
     g.sum().backward()
     p = torch.sigmoid(logits.detach())
     torch.testing.assert_close(logits.grad, p * (1 - p))

@@ -7,6 +7,7 @@ environments' state included (``runner.Trainer.state_dict``); a slim one drops t
 """
 from __future__ import annotations
 
+import json
 import pathlib
 import shutil
 
@@ -35,6 +36,18 @@ def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> N
     slim["obs"] = None
     slim["env_state"] = None
     save_checkpoint(slim, dst)
+
+
+def schedule_rates(path: str | pathlib.Path) -> tuple[float, float]:
+    """The (up, down) send rates a checkpoint's gates ran at (a PERIODIC parent's schedule): its
+    policy folder's manifest (gates.rate_up / rate_down) when the checkpoint sits in one, else the
+    checkpoint's own config (comm.rate_up / rate_down)."""
+    manifest = pathlib.Path(path).parent / "manifest.json"
+    if manifest.is_file():
+        gates = json.loads(manifest.read_text()).get("gates", {})
+        return float(gates["rate_up"]), float(gates["rate_down"])
+    comm = load_checkpoint(path)["config"]["comm"]
+    return float(comm["rate_up"]), float(comm["rate_down"])
 
 
 def truncate_progress(path: str | pathlib.Path, iteration: int) -> int:

@@ -51,10 +51,31 @@ class CommConfig:
     gate_seed: int = 0
     rate_up: float = 1.0  # periodic schedule rates
     rate_down: float = 1.0
+    # how learned gates (flycns, asym) decide: "stochastic" (u < p, the paper's) or "diffused"
+    # (error diffusion on a per-channel credit, gating.py: the same Bernoulli rates, regular gaps)
+    learned_gate: str = gating.GateMode.STOCHASTIC.value
+
+    def __post_init__(self) -> None:
+        allowed = (gating.GateMode.STOCHASTIC.value, gating.GateMode.DIFFUSED.value)
+        if self.learned_gate not in allowed:
+            raise ValueError(f"learned_gate {self.learned_gate!r} is not one of {list(allowed)}")
+        if self.learned_gate != gating.GateMode.STOCHASTIC.value and not self.learned_gates:
+            raise ValueError(f"a {self.learned_gate} gate needs learned gates (flycns, asym), not {self.method!r}")
 
     @property
     def learned_gates(self) -> bool:
         return method_spec(self.method).learned_gates
+
+    @property
+    def gate_mode(self) -> gating.GateMode:
+        """How this run's gates decide: the method's mode, or learned_gate for learned gates."""
+        return gating.GateMode(self.learned_gate) if self.learned_gates else method_spec(self.method).gate_mode
+
+    @property
+    def keeps_credit(self) -> bool:
+        """Whether the senders keep a credit per channel (a diffused gate): BusState and the rollout
+        carry it."""
+        return self.gate_mode in gating.CREDIT_MODES
 
     def p_min(self, progress: float) -> float:
         if not self.learned_gates:
@@ -66,7 +87,7 @@ class CommConfig:
 
     def gate_specs(self, progress: float) -> tuple[gating.GateSpec, gating.GateSpec]:
         """How the ascending and the descending gates decide at this point of the run."""
-        mode, p_min = method_spec(self.method).gate_mode, self.p_min(progress)
+        mode, p_min = self.gate_mode, self.p_min(progress)
         return (gating.GateSpec(mode, p_min, self.gate_seed, self.rate_up),
                 gating.GateSpec(mode, p_min, self.gate_seed, self.rate_down))
 
@@ -124,6 +145,9 @@ class TrainConfig:
     env_threads: int = 2
     noise_level: float = 1.0
     router_sees_age: bool = False  # model.ModularDims.router_sees_age: routers see their own channel's age
+    # a warm start sets each router to a constant p = comm.rate_up / rate_down (model.set_router_rates):
+    # from a PERIODIC parent, with a diffused gate, the run starts as that PERIODIC policy
+    router_bias_from_rates: bool = False
     precision: str = "bf16"  # fp32 | bf16 (precision.py): network forward passes of rollouts, updates and DAgger
     compile_update: bool = True  # torch.compile the PPO loss (fuses the bus step's element-wise work; ~40 s once)
     # learning curves: every eval_every iterations (0: never) the current policy is exported and

@@ -15,6 +15,10 @@ linearly from 1 (FULL) to B over the first `anneal` fraction of the iterations: 
 keeps walking while it learns to live with fewer messages, so the states it visits (and the
 teacher labels) stay near the gait. A quadratic penalty holds C_bar at B_t from both sides: with a Lagrange multiplier (as PPO uses) the short warm start wound
 lambda up and drove every router to a saturated 0 (seen on the test environment).
+
+With a diffused gate (CommConfig.learned_gate) the student collects with it (p_min = 0) and the
+unroll replays its rule on the same uniforms, the credit carried along the window from the
+collected start (detached: bookkeeping, not a gradient path; bus.StraightThroughGates).
 """
 from __future__ import annotations
 
@@ -115,10 +119,10 @@ def run_gated_dagger(policy: Policy, env, teacher, cfg: GatedDaggerConfig, comm:
     learned = comm.learned_gates
     params = [p for n, p in policy.named_parameters() if n != "log_std"]
     opt = torch.optim.Adam(params, lr=cfg.lr)
-    gates = (GateSpec(GateMode.STOCHASTIC, 0.0, comm.gate_seed),) * 2 if learned else comm.gate_specs(1.0)
+    gates = (GateSpec(comm.gate_mode, 0.0, comm.gate_seed),) * 2 if learned else comm.gate_specs(1.0)
     obs = env.reset()
     n_env = obs["state"].shape[0]
-    bus = BusState.initial(n_env)
+    bus = BusState.initial(n_env, comm.keeps_credit)
     ep = (np.asarray(env.episode_ids), np.asarray(env.step_in_episode))
     data: list[Window] = []
     t0, interactions = time.time(), 0

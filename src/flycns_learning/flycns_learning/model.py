@@ -18,6 +18,7 @@ also sees its own channel's age entering the step, as the sender keeps it:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Tuple
 
@@ -319,6 +320,23 @@ def widen_router_inputs(parent: dict[str, torch.Tensor], policy: Policy) -> tupl
         state[key] = torch.cat([old, old.new_zeros(old.shape[0], extra)], dim=1)
         lines.append(f"{key} {tuple(old.shape)} -> {tuple(state[key].shape)} (zero age column)")
     return state, lines
+
+
+@torch.no_grad()
+def set_router_rates(policy: Policy, rate_up: float, rate_down: float) -> list[str]:
+    """Each router's output layer to weight 0 and bias logit(rate of its direction): every channel
+    sends with p = rate whatever it sees, so under a diffused gate the policy starts on the schedule
+    PERIODIC ran at those rates (docs/experiments.md, remedy 3). Returns one line per layer."""
+    lines = []
+    for name, layer, rate in (("limb.router_up", policy.limb.router_up[-1], rate_up),
+                              ("coordinator.router_down", policy.coordinator.router_down[-1], rate_down)):
+        if not 0.0 < rate < 1.0:
+            raise ValueError(f"{name}: a send rate in (0, 1) is needed, got {rate}")
+        logit = math.log(rate / (1.0 - rate))
+        layer.weight.zero_()
+        layer.bias.fill_(logit)
+        lines.append(f"{name}[-1]: weight 0, bias logit({rate:g}) = {logit:.4f}")
+    return lines
 
 
 class ActorCritic:

@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 
+from flycns_bridge.gating import GateMode
 from flycns_bridge.methods import method as method_spec
 
 from .checkpoint import load_checkpoint, slim_checkpoint
@@ -12,6 +13,11 @@ from .config import TrainConfig
 from .connectome import P_BIO
 from .export import export_policy
 from .model import Policy, policy_for
+
+# modes whose manifest p_min is the curriculum's floor at the checkpoint (0 once annealed)
+LEARNED_GATE_MODES = (GateMode.STOCHASTIC.value, GateMode.DIFFUSED.value)
+DIFFUSED_CREDIT_RULE = ("per channel, the sender's credit c0 = phi(limb, dir); send iff u < clip(c + p_eff, 0, 1) "
+                        "(u the stochastic gate's draw); c <- c + p_eff - g (g = published); step 0 not forced")
 
 
 def policy_from_checkpoint(path: str | pathlib.Path) -> tuple[Policy, dict]:
@@ -37,9 +43,11 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
         wall_time_s=dict(ppo=round(ck["wall"], 1), pretrain=round(h.get("wall_pretrain_s", 0.0), 1)),
         p_bio=list(comm.p_bio) if method_spec(cfg.method).prior_beta else None, p_bio_default=list(P_BIO),
         prior_beta=comm.prior_beta, lambda_final=ck["lam"],
-        gates=dict(mode=mode, seed=comm.gate_seed, p_min=spec.p_min if mode == "stochastic" else (1.0 if mode == "full" else 0.0),
+        gates=dict(mode=mode, seed=comm.gate_seed,
+                   p_min=spec.p_min if mode in LEARNED_GATE_MODES else (1.0 if mode == "full" else 0.0),
                    rate_up=comm.rate_up, rate_down=comm.rate_down,
-                   periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends"),
+                   periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends",
+                   **(dict(diffused_credit=DIFFUSED_CREDIT_RULE) if mode == GateMode.DIFFUSED.value else {})),
         curriculum=dict(anneal_start=comm.anneal_start, anneal_end=comm.anneal_end,
                         rule="p_min 1->0 linearly between the fractions; B_t = B + (1-B) p_min"),
         ppo=dict(vars(cfg.ppo)), action_std_final=float(ck["policy"]["log_std"].exp().mean()),

@@ -19,6 +19,11 @@ Re-evaluation: the rollout stores, per step, the receiver caches BEFORE the step
 samples; the update recomputes this step's messages with the current parameters and applies the
 stored gates (gradients reach the fresh messages, the previous cache is a constant: one-step
 truncated backpropagation through the cache).
+
+Diffused gates (gating.py): a send is Bernoulli(q), q = clip(c + p_eff, 0, 1), with c the sender's
+credit BEFORE the step as the rollout stored it (a part of the state, never recomputed); the
+log-probability is taken at q (gradient of p where q is not clipped), while the budget term stays
+on p_eff: sum p_eff is what the credit conserves, so the bits follow it within a packet per channel.
 """
 from __future__ import annotations
 
@@ -38,10 +43,14 @@ def gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
     return (-0.5 * ((a - mean) / log_std.exp()).pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 
-def gate_log_prob(g_up, g_down, l_up, l_down, p_min: float):
+def gate_log_prob(g_up, g_down, l_up, l_down, p_min: float, credit_up=None, credit_down=None):
+    """log P(g_up, g_down) and the effective probabilities p_up, p_down (the budget's); with the
+    credits entering the step (diffused gates), the sends are Bernoulli(clip(c + p_eff, 0, 1))."""
     p_up = gating.gate_probability(l_up, p_min)
     p_down = gating.gate_probability(l_down, p_min)
-    lp = gating.bernoulli_log_prob(g_up, p_up).sum(-1) + gating.bernoulli_log_prob(g_down, p_down).sum(-1)
+    q = lambda c, p: p if c is None else gating.diffused_probability(c, p)
+    lp = (gating.bernoulli_log_prob(g_up, q(credit_up, p_up)).sum(-1)
+          + gating.bernoulli_log_prob(g_down, q(credit_down, p_down)).sum(-1))
     return lp, p_up, p_down
 
 
@@ -59,7 +68,8 @@ def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult, budget_t, p_
     so a compiled loss is not specialized to, and recompiled for, every new multiplier)."""
     policy, comm = ac.policy, ac.comm
     if policy.kind == "modular":
-        bus = BusState(mb["up_msg"], mb["up_age"], mb["down_msg"], mb["down_age"])
+        bus = BusState(mb["up_msg"], mb["up_age"], mb["down_msg"], mb["down_age"], mb.get("up_credit"),
+                       mb.get("down_credit"))
         mean, out = ac.act_mean(mb["state"], bus, StoredGates(mb["g_up"]), StoredGates(mb["g_down"]))
     else:
         mean, out = ac.act_mean(mb["state"], None, None, None)
@@ -68,7 +78,8 @@ def ppo_losses(ac: ActorCritic, mb: dict, cfg: PPOConfig, lam_mult, budget_t, p_
     cost = torch.zeros(())
     kl = torch.zeros(())
     if out is not None and comm.learned_gates:
-        lp, p_up, p_down = gate_log_prob(mb["g_up"], mb["g_down"], out.logit_up, out.logit_down, p_min)
+        lp, p_up, p_down = gate_log_prob(mb["g_up"], mb["g_down"], out.logit_up, out.logit_down, p_min,
+                                         bus.up_credit, bus.down_credit)
         logp = logp + lp
         u_bar, d_bar = p_up.mean(), p_down.mean()  # d_bar: on the cache of the STORED ascending gates
         cost = 0.5 * (u_bar + d_bar)  # = mean over the 8 channels: expected C / 8224

@@ -28,7 +28,7 @@ from .checkpoint import load_checkpoint, save_checkpoint, truncate_progress
 from .config import PPOConfig, TrainConfig
 from .dagger import run_dagger
 from .gated_dagger import run_gated_dagger
-from .model import ActorCritic, Critic, policy_for, widen_router_inputs
+from .model import ActorCritic, Critic, policy_for, set_router_rates, widen_router_inputs
 from .ppo import gate_log_prob, gaussian_log_prob, pi_lagrangian, ppo_losses, ppo_update
 from .storage import RolloutStorage, compute_gae
 
@@ -53,7 +53,7 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
     spec_up, spec_down = ac.comm.gate_specs(progress)
     modular = ac.policy.kind == "modular"
     T, N = cfg.unroll, obs["state"].shape[0]
-    r = storage if storage is not None else RolloutStorage(T, N, modular)
+    r = storage if storage is not None else RolloutStorage(T, N, modular, ac.comm.keeps_credit)
     r.clear()
     ep_returns, ep_lengths = [], []
     bits_up = bits_down = 0.0
@@ -74,7 +74,8 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
         logp = gaussian_log_prob(action, mean, log_std)
         if modular:
             if ac.comm.learned_gates:
-                lp, p_up, p_down = gate_log_prob(out.g_up, out.g_down, out.logit_up, out.logit_down, spec_up.p_min)
+                lp, p_up, p_down = gate_log_prob(out.g_up, out.g_down, out.logit_up, out.logit_down, spec_up.p_min,
+                                                 bus.up_credit, bus.down_credit)
                 logp = logp + lp
                 p_sum += float(torch.cat([p_up, p_down], -1).mean())
             bits_up += float(out.g_up.sum(-1).mean()) * BITS_PER_PACKET
@@ -131,8 +132,8 @@ class Trainer:
                                     fused=True)
         self.obs = self.env.reset()
         n = self.obs["state"].shape[0]
-        self.bus = BusState.initial(n) if kind == "modular" else None
-        self.storage = RolloutStorage(cfg.ppo.unroll, n, kind == "modular")
+        self.bus = BusState.initial(n, cfg.comm.keeps_credit) if kind == "modular" else None
+        self.storage = RolloutStorage(cfg.ppo.unroll, n, kind == "modular", cfg.comm.keeps_credit)
         self.ep_steps = self._initial_ep_steps(n)
         self.out = pathlib.Path(cfg.out_dir)
         if cfg.eval_every:
@@ -163,7 +164,12 @@ class Trainer:
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
         parent_method = ck.get("config", {}).get("method")
-        if self.cfg.comm.learned_gates and not (parent_method and method_spec(parent_method).learned_gates):
+        if self.cfg.router_bias_from_rates:
+            comm = self.cfg.comm
+            for line in set_router_rates(self.policy, comm.rate_up, comm.rate_down):
+                self.log(f"warm start from {path}: router output set to the rates up {comm.rate_up:g} / down "
+                         f"{comm.rate_down:g}, {line}")
+        elif self.cfg.comm.learned_gates and not (parent_method and method_spec(parent_method).learned_gates):
             # Routers untrained in the parent (FULL): start them AT the budget. Under the curriculum
             # the working budget B_t = B + (1-B) p_min is met exactly when sigmoid(logit) = B, so the
             # constraint holds from the first step and lambda need not wind up (starting at
@@ -204,7 +210,7 @@ class Trainer:
         if ck.get("obs") is None:  # a slim checkpoint (policy folders): fresh env, same learner state
             self.obs = self.env.reset()
             n = self.obs["state"].shape[0]
-            self.bus = BusState.initial(n) if self.policy.kind == "modular" else None
+            self.bus = BusState.initial(n, self.cfg.comm.keeps_credit) if self.policy.kind == "modular" else None
             self.ep_steps = self._initial_ep_steps(n)
             self.tracker = dict(ret=np.zeros(n), len=np.zeros(n, dtype=np.int64))
             return
@@ -255,7 +261,7 @@ class Trainer:
         n = self.obs["state"].shape[0]
         self.ep_steps = self._initial_ep_steps(n)
         if self.bus is not None:
-            self.bus = BusState.initial(n)
+            self.bus = BusState.initial(n, self.cfg.comm.keeps_credit)
         return info
 
     def iterate(self) -> dict:

@@ -2,7 +2,9 @@
 
 Per step it keeps what the update needs to re-evaluate the step exactly: the observations, the
 action and its log-probability (Gaussian and gates), the reward and episode end, and for modular
-policies the receiver caches BEFORE the step and the gate samples that were drawn.
+policies the receiver caches BEFORE the step and the gate samples that were drawn; under a diffused
+gate also the senders' credits BEFORE the step (PPO's log-probability is taken at them, never
+recomputed).
 """
 from __future__ import annotations
 
@@ -19,12 +21,15 @@ ACTION_DIM = NUM_LIMBS * JOINTS_PER_LIMB
 
 
 class RolloutStorage:
-    def __init__(self, steps: int, envs: int, modular: bool):
+    def __init__(self, steps: int, envs: int, modular: bool, credit: bool = False):
         z = lambda *shape: torch.zeros(steps, envs, *shape)
         self.steps, self.envs = steps, envs
         self.state, self.priv, self.action = z(STATE_DIM), z(PRIVILEGED_DIM), z(ACTION_DIM)
         self.logp, self.value, self.reward, self.done = z(), z(), z(), z()
-        self.bus = (BusState(z(NUM_LIMBS, PAYLOAD_FLOATS), z(NUM_LIMBS), z(NUM_LIMBS, PAYLOAD_FLOATS), z(NUM_LIMBS))
+        # credit (diffused gates): float64, as BusState and the agents keep it
+        c = lambda: torch.zeros(steps, envs, NUM_LIMBS, dtype=torch.float64) if credit else None
+        self.bus = (BusState(z(NUM_LIMBS, PAYLOAD_FLOATS), z(NUM_LIMBS), z(NUM_LIMBS, PAYLOAD_FLOATS), z(NUM_LIMBS),
+                             c(), c())
                     if modular else None)
         self.g_up, self.g_down = (z(NUM_LIMBS), z(NUM_LIMBS)) if modular else (None, None)
         self.advantages = self.returns = None
@@ -41,7 +46,7 @@ class RolloutStorage:
                             ("done", done)):
             getattr(self, name)[t] = value
         if self.bus is not None:
-            for name in ("up_msg", "up_age", "down_msg", "down_age"):
+            for name in self._bus_fields():
                 getattr(self.bus, name)[t] = getattr(bus, name)
             self.g_up[t], self.g_down[t] = g_up, g_down
         self.step = t + 1
@@ -52,9 +57,14 @@ class RolloutStorage:
         flat = dict(state=f(self.state), priv=f(self.priv), action=f(self.action), logp=f(self.logp),
                     adv=f(self.advantages), ret=f(self.returns))
         if self.bus is not None:
-            flat.update(up_msg=f(self.bus.up_msg), up_age=f(self.bus.up_age), down_msg=f(self.bus.down_msg),
-                        down_age=f(self.bus.down_age), g_up=f(self.g_up), g_down=f(self.g_down))
+            flat.update({name: f(getattr(self.bus, name)) for name in self._bus_fields()},
+                        g_up=f(self.g_up), g_down=f(self.g_down))
         return flat
+
+    def _bus_fields(self) -> tuple[str, ...]:
+        """The BusState fields kept per step: the caches, and the credits when the storage has them."""
+        credit = ("up_credit", "down_credit") if self.bus.up_credit is not None else ()
+        return ("up_msg", "up_age", "down_msg", "down_age", *credit)
 
     def minibatches(self, epochs: int, count: int, gen: torch.Generator) -> Iterator[dict[str, torch.Tensor]]:
         """`epochs` passes, each over `count` minibatches of a fresh permutation drawn from `gen`."""
