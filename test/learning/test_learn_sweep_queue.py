@@ -30,10 +30,45 @@ def test_the_age_remedy_entries_sit_after_periodic_b025_and_keep_the_table_order
     recipe, entries = sweep.read_queue(REPO / "sweep" / "table1.txt")
     names = [e["name"] for e in entries]
     at = names.index("periodic_b025")
-    assert names[at + 1:at + 4] == ["flycns_b025_age", "asym_b025_age", "flycns_b050"]
-    assert [n for n in names if not n.endswith("_age")][:4] == ["flycns_b025", "asym_b025", "periodic_b025", "flycns_b050"]
+    assert names[at + 1:at + 6] == ["flycns_b025_age", "asym_b025_age", "flycns_b025_ed", "asym_b025_ed", "flycns_b050"]
+    assert [n for n in names if not n.endswith(("_age", "_ed"))][:4] == ["flycns_b025", "asym_b025", "periodic_b025",
+                                                                         "flycns_b050"]
     for name, method in (("flycns_b025_age", "flycns"), ("asym_b025_age", "asym")):
         entry = entries[names.index(name)]
         assert (entry["method"], entry["budget"], entry["seed"]) == (method, 0.25, 0)
         cmd = sweep.command(entry, recipe)
         assert cmd[cmd.index("--out") - 1] == "--router-age" and cmd[7:7 + len(recipe)] == recipe
+
+
+def _train_parser():
+    sys.path.insert(0, str(REPO / "scripts"))
+    loader = importlib.machinery.SourceFileLoader("train_script", str(REPO / "scripts" / "train"))
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(loader.name, loader))
+    loader.exec_module(module)
+    return module.parser()
+
+
+def test_an_entrys_flags_override_the_recipes(tmp_path):
+    sweep, parser = _sweep(), _train_parser()
+    queue = tmp_path / "queue.txt"
+    queue.write_text("recipe: --init a.pt --dagger --steps 10\nplain flycns 0.25 0\n"
+                     "variant asym 0.25 0  flags=--init,b.pt,--no-dagger,--gate,diffused\n")
+    recipe, entries = sweep.read_queue(queue)
+    plain, variant = (parser.parse_args(sweep.command(e, recipe)[1:]) for e in entries)
+    assert (plain.init, plain.dagger, plain.gate) == ("a.pt", True, "stochastic")
+    assert (variant.init, variant.dagger, variant.gate, variant.steps) == ("b.pt", False, "diffused", 10)
+
+
+def test_the_diffused_gate_entries_start_from_periodic_with_its_rates_and_no_dagger():
+    sweep, parser = _sweep(), _train_parser()
+    recipe, entries = sweep.read_queue(REPO / "sweep" / "table1.txt")
+    names = [e["name"] for e in entries]
+    for name, method in (("flycns_b025_ed", "flycns"), ("asym_b025_ed", "asym")):
+        entry = entries[names.index(name)]
+        assert (entry["method"], entry["budget"], entry["seed"]) == (method, 0.25, 0)
+        cmd = sweep.command(entry, recipe)
+        assert cmd[7:7 + len(recipe)] == recipe  # the recipe, then the variant's flags
+        a = parser.parse_args(cmd[1:])
+        assert a.init == "policies/periodic_b025/checkpoint.pt" and a.gate == "diffused"
+        assert a.router_bias_from_rates and a.rate_up is None and not a.dagger  # rates: the parent's manifest
+        assert (a.steps, a.lr, a.anneal_end) == (24000000, 1e-4, 0.0)
