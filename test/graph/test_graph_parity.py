@@ -4,7 +4,7 @@ Lockstep, same policy, seed, reset and commands: the same gate decisions at ever
 actions within 1e-5 over 1000 steps, for FULL, a gated FlyCNS policy and Central. The gated
 run is recorded, and the audit of its bag must equal the bus statistics and the evaluator's bits.
 A policy whose routers see their channels' ages (built here from FULL) runs on the nodes' own
-records of those ages.
+records of those ages, and a policy with the diffused gate (likewise) on the nodes' own credits.
 """
 import numpy as np
 import pytest
@@ -84,6 +84,28 @@ def _age_router_policy(folder):
 def test_graph_reproduces_the_evaluator_with_routers_that_see_their_channels_age(tmp_path):
     policy = _age_router_policy(tmp_path / "policy")
     assert load_policy(policy).manifest["dims"]["router_sees_age"] is True
+    result = compare(policy, tmp_path / "run", "official", 300)
+    assert result["steps"] == 300
+    assert result["gates_equal"] is True and result["bits_graph"] == result["bits_evaluator"]
+    assert 0 < result["bits_graph"] < 300 * 8224  # gated: some packets sent, not all
+    assert matches(result)
+
+
+def _diffused_policy(folder):
+    """FULL with its routers biased to about a quarter of the packets (their weights still vary p)
+    and the diffused gate: each node's sends follow its own credits."""
+    policy = Policy("modular", 0.1)
+    policy.load_state_dict(load_checkpoint(policy_dir("full") / "checkpoint.pt")["policy"])
+    with torch.no_grad():
+        for router in (policy.limb.router_up, policy.coordinator.router_down):
+            router[-1].bias.fill_(-1.1)
+    export_policy(policy, folder, dict(method="flycns", budget=0.25, gates=dict(mode="diffused", p_min=0.0, seed=0)))
+    return folder
+
+
+def test_graph_reproduces_the_evaluator_with_the_diffused_gate(tmp_path):
+    policy = _diffused_policy(tmp_path / "policy")
+    assert load_policy(policy).gate_up.keeps_credit
     result = compare(policy, tmp_path / "run", "official", 300)
     assert result["steps"] == 300
     assert result["gates_equal"] is True and result["bits_graph"] == result["bits_evaluator"]
