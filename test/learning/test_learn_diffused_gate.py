@@ -218,8 +218,10 @@ def test_a_warm_start_from_rates_sets_each_router_to_its_directions_rate_and_tra
     resumed = Trainer(cfg, env_factory=lambda: FakeEnv(8, seed=3), log=lambda s: None)
     assert resumed.try_resume() and torch.equal(resumed.bus.up_credit, child.bus.up_credit)
     export_checkpoint(tmp_path / "child" / "checkpoint.pt", tmp_path / "policy")
-    gates = json.loads((tmp_path / "policy" / "manifest.json").read_text())["gates"]
+    manifest = json.loads((tmp_path / "policy" / "manifest.json").read_text())
+    gates = manifest["gates"]
     assert gates["mode"] == "diffused" and gates["p_min"] == 0.0 and "credit" in gates["diffused_credit"]
+    assert "periodic_phase" not in gates and manifest["router_bias_from_rates"] is True
     assert (gates["rate_up"], gates["rate_down"]) == (0.0993, 0.3804)
 
 

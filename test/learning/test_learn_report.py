@@ -253,3 +253,9 @@ def test_a_remedy_of_the_same_method_budget_and_seed_gets_rows_of_its_own_withou
     names = [(r["method"], r["variant"]) for r in rows if r["budget"] == "0.25" and r["mode"] == "O"]
     assert names.index(("flycns", "age routers")) > names.index(("periodic", ""))  # beneath the base rows
     assert markdown_cells(report.table1_markdown(rows), method="FlyCNS + age routers")["S"].startswith("0.800")
+
+
+def test_the_error_diffusion_remedy_from_a_schedule_is_labelled_by_what_its_manifest_records(tmp_path):
+    write_policy(tmp_path, "flycns_b025_ed", evaluation=dict(held_out=eval_set([0.8] * 4)),
+                 gates=dict(mode="diffused"), router_bias_from_rates=True)
+    assert row(rows_for(tmp_path), variant="diffused gate + routers from a schedule")["S"] == pytest.approx(0.8)

@@ -25,12 +25,12 @@ def test_an_entrys_flags_follow_the_recipe(tmp_path):
     assert variant[variant.index("--lr") + 2:variant.index("--out")] == ["--router-age", "--x"]
 
 
-def test_the_age_remedy_entries_sit_after_periodic_b025_and_keep_the_table_order():
+def test_the_remedy_entries_sit_after_periodic_b025_flycns_first_and_keep_the_table_order():
     sweep = _sweep()
     recipe, entries = sweep.read_queue(REPO / "sweep" / "table1.txt")
     names = [e["name"] for e in entries]
     at = names.index("periodic_b025")
-    assert names[at + 1:at + 6] == ["flycns_b025_age", "asym_b025_age", "flycns_b025_ed", "asym_b025_ed", "flycns_b050"]
+    assert names[at + 1:at + 6] == ["flycns_b025_age", "flycns_b025_ed", "asym_b025_age", "asym_b025_ed", "flycns_b050"]
     assert [n for n in names if not n.endswith(("_age", "_ed"))][:4] == ["flycns_b025", "asym_b025", "periodic_b025",
                                                                          "flycns_b050"]
     for name, method in (("flycns_b025_age", "flycns"), ("asym_b025_age", "asym")):

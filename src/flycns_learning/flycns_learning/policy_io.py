@@ -40,14 +40,16 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
         env_steps=dict(ppo=ck["env_steps"], pretrain=h.get("interactions_pretrain", 0),
                        total=ck["env_steps"] + h.get("interactions_pretrain", 0)),
         training_path=h.get("path", "scratch"), parent_checkpoint=h.get("parent"),
+        # remedy 3: the routers started at the parent schedule's rates (gates.rate_up / rate_down)
+        router_bias_from_rates=cfg.router_bias_from_rates,
         wall_time_s=dict(ppo=round(ck["wall"], 1), pretrain=round(h.get("wall_pretrain_s", 0.0), 1)),
         p_bio=list(comm.p_bio) if method_spec(cfg.method).prior_beta else None, p_bio_default=list(P_BIO),
         prior_beta=comm.prior_beta, lambda_final=ck["lam"],
         gates=dict(mode=mode, seed=comm.gate_seed,
                    p_min=spec.p_min if mode in LEARNED_GATE_MODES else (1.0 if mode == "full" else 0.0),
                    rate_up=comm.rate_up, rate_down=comm.rate_down,
-                   periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends",
-                   **(dict(diffused_credit=DIFFUSED_CREDIT_RULE) if mode == GateMode.DIFFUSED.value else {})),
+                   **(dict(diffused_credit=DIFFUSED_CREDIT_RULE) if mode == GateMode.DIFFUSED.value else
+                      dict(periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends"))),
         curriculum=dict(anneal_start=comm.anneal_start, anneal_end=comm.anneal_end,
                         rule="p_min 1->0 linearly between the fractions; B_t = B + (1-B) p_min"),
         ppo=dict(vars(cfg.ppo)), action_std_final=float(ck["policy"]["log_std"].exp().mean()),

@@ -51,6 +51,7 @@ PAPER_SEEDS = 3  # the paper's training seeds per method x budget: its pass colu
 REMEDIES = {
     "age routers": lambda m: bool(m.get("dims", {}).get("router_sees_age", False)),
     "diffused gate": lambda m: m.get("gates", {}).get("mode") == "diffused",
+    "routers from a schedule": lambda m: bool(m.get("router_bias_from_rates", False)),
 }
 
 TABLE1_COLUMNS = (
