@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from fake_env import FakeEnv
+from lockstep import assert_same_step, both_step
 from flycns_bridge import gating
 from flycns_bridge.bus_spec import Direction
 from flycns_bridge.gating import GateMode, GateSpec
@@ -162,17 +163,9 @@ def test_the_evaluator_runs_the_training_step_of_a_diffused_policy(tmp_path):
             for r, (limbs, coordinator) in enumerate(ctrl.resets):
                 np.testing.assert_allclose([limb.up_credit[0] for limb in limbs], bus.up_credit[r].numpy(), atol=1e-6)
                 np.testing.assert_allclose(coordinator.down_credit, bus.down_credit[r].numpy(), atol=1e-6)
-            state = torch.randn(n, 48)
-            a_eval, info = ctrl({"state": state.numpy()}, t)
-            lo, go = split_observation(state)
-            steps = np.full(n, t)
-            with torch.no_grad():
-                out = bus_step(pol.limb, pol.coordinator, lo, go, bus, SampledGates(spec, Direction.ASCENDING, ids, steps),
-                               SampledGates(spec, Direction.DESCENDING, ids, steps))
+            a_eval, info, out = both_step(ctrl, pol, bus, spec, ids, t, torch.randn(n, 48))
             bus = out.state
-            np.testing.assert_allclose(a_eval, out.action_mean.numpy(), rtol=0, atol=1e-6)
-            np.testing.assert_array_equal(info["mask_up"], (out.g_up.numpy() * [1, 2, 4, 8]).sum(-1))
-            np.testing.assert_array_equal(info["mask_down"], (out.g_down.numpy() * [1, 2, 4, 8]).sum(-1))
+            assert_same_step(a_eval, info, out)
             sent.append(out.g_down.mean().item())
         assert 0 < np.mean(sent) < 1
 

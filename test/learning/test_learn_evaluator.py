@@ -2,13 +2,12 @@
 import numpy as np
 import torch
 
-from flycns_bridge.bus_spec import Direction
+from lockstep import assert_same_step, both_step
 from flycns_bridge.gating import GateMode, GateSpec
-from flycns_learning.bus import BusState, SampledGates, bus_step
+from flycns_learning.bus import BusState
 from flycns_learning.evaluator import load_controller
 from flycns_learning.export import export_policy
 from flycns_learning.model import Policy
-from flycns_sim.observation import split_observation
 
 
 def test_loaded_artifacts_with_bridge_gates_match_the_training_modules(tmp_path):
@@ -29,15 +28,9 @@ def test_loaded_artifacts_with_bridge_gates_match_the_training_modules(tmp_path)
     cfg = GateSpec(GateMode(gates["mode"]), gates["p_min"], gates["seed"])
     sent = []
     for t in range(6):
-        state = torch.randn(n, 48)
-        a_eval, info = ctrl({"state": state.numpy()}, t)
-        steps = np.full(n, t)
-        lo, go = split_observation(state)
-        with torch.no_grad():
-            out = bus_step(pol.limb, pol.coordinator, lo, go, bus, SampledGates(cfg, Direction.ASCENDING, ids, steps),
-                           SampledGates(cfg, Direction.DESCENDING, ids, steps))
+        a_eval, info, out = both_step(ctrl, pol, bus, cfg, ids, t, torch.randn(n, 48))
         bus = out.state
-        np.testing.assert_allclose(a_eval, out.action_mean.numpy(), rtol=0, atol=1e-6)
+        assert_same_step(a_eval, info, out)
         np.testing.assert_array_equal(info["bits_up"], 1028 * out.g_up.sum(-1).numpy())
         sent.append(out.g_up.mean().item())
     assert 0 < np.mean(sent) < 1

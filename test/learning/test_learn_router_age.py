@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from fake_env import FakeEnv
-from flycns_bridge.bus_spec import Direction
+from lockstep import assert_same_step, both_step
 from flycns_bridge.gating import GateMode, GateSpec
 from flycns_bridge.message_cache import AGE_CAP
-from flycns_learning.bus import BusState, SampledGates, StoredGates, bus_step
+from flycns_learning.bus import BusState, StoredGates, bus_step
 from flycns_learning.checkpoint import load_checkpoint
 from flycns_learning.config import CommConfig, GatedDaggerConfig, default_config
 from flycns_learning.evaluator import load_controller
@@ -22,7 +22,6 @@ from flycns_learning.model import ModularDims, Policy, widen_router_inputs
 from flycns_learning.policy_io import policy_from_checkpoint, read_manifest
 from flycns_learning.precision import autocast
 from flycns_learning.runner import Trainer
-from flycns_sim.observation import split_observation
 
 AGE = ModularDims(router_sees_age=True)
 
@@ -123,17 +122,9 @@ def test_the_agents_sender_ages_equal_the_training_bus_ages_along_an_episode(tmp
             np.testing.assert_array_equal([limb.up_age[0] for limb in limbs], bus.up_age[r].numpy())
             np.testing.assert_array_equal(coordinator.down_age[0], bus.down_age[r].numpy())
         ages_seen.update(bus.up_age.flatten().tolist())
-        state = torch.randn(n, 48)
-        a_eval, info = ctrl({"state": state.numpy()}, t)
-        steps = np.full(n, t)
-        lo, go = split_observation(state)
-        with torch.no_grad():
-            out = bus_step(pol.limb, pol.coordinator, lo, go, bus, SampledGates(spec, Direction.ASCENDING, ids, steps),
-                           SampledGates(spec, Direction.DESCENDING, ids, steps))
+        a_eval, info, out = both_step(ctrl, pol, bus, spec, ids, t, torch.randn(n, 48))
         bus = out.state
-        np.testing.assert_allclose(a_eval, out.action_mean.numpy(), rtol=0, atol=1e-6)
-        np.testing.assert_array_equal(info["mask_up"], (out.g_up.numpy() * [1, 2, 4, 8]).sum(-1))
-        np.testing.assert_array_equal(info["mask_down"], (out.g_down.numpy() * [1, 2, 4, 8]).sum(-1))
+        assert_same_step(a_eval, info, out)
     assert len(ages_seen) > 3  # the gates left the channels silent for various lengths
 
 
