@@ -134,3 +134,20 @@ def test_suite_on_a_real_policy_stores_each_condition_with_its_settings(tmp_path
     assert settings["condition"] == "held_out_solver_converged" and settings["seed"] == 5
     assert settings["env"] == dict(solver_iterations=50, solver_ls_iterations=50)
     assert len(stored["6"]["scripted"]["per_reset"]["S"]) == 2
+
+
+def test_deterministic_gates_are_evaluated_only_for_learned_gates_and_send_iff_p_is_at_least_a_half(
+        tmp_path, monkeypatch):
+    small = Condition(seeds=(5,), resets=2, steps=6, gate_mode="deterministic")
+    monkeypatch.setitem(CONDITIONS, "held_out_deterministic_gates", small)
+    full = _export(tmp_path / "full", "full")
+    assert evaluate_suite(full, ["deterministic_gates"]) == {}
+    assert "held_out_deterministic_gates" not in policy_io.read_manifest(full).get("evaluation", {})
+    gated = _export(tmp_path / "flycns", "flycns")
+    evaluate_suite(gated, ["deterministic_gates"])
+    run = policy_io.read_manifest(gated)["evaluation"]["held_out_deterministic_gates"]["5"]
+    assert run["settings"]["gate_mode"] == "deterministic"
+    by_hand = evaluate_policy(gated, num_resets=2, steps=6, seed=5, gate_mode="deterministic")
+    coin = evaluate_policy(gated, num_resets=2, steps=6, seed=5)
+    rates = lambda scores: scores["official"]["send_rate_up"] + scores["official"]["send_rate_down"]  # noqa: E731
+    assert rates(run) == rates(by_hand) != rates(coin)

@@ -7,7 +7,9 @@ bus_step computes the same step (test/learning/test_learn_evaluator.py holds the
 
 `evaluate_suite` runs the named evaluation conditions (CONDITIONS) a policy's manifest lacks:
 the validation resets, the only ones any choice is made on, and the held-out resets under
-several conditions, never used for a choice.
+several conditions, never used for a choice. `held_out_deterministic_gates` (send iff p >= 0.5; a
+diffused policy's threshold form) is reported beside Table I, never in its place, and only for
+policies whose gates are learned: a schedule or FULL has no probability to threshold.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import torch
 
 from flycns_bridge.bus_spec import NUM_LIMBS
 from flycns_bridge.gating import GateMode, deterministic_form
+from flycns_bridge.methods import method as method_spec
 from flycns_bridge.policy import load_policy
 from flycns_sim.config import Go1EnvConfig
 from flycns_sim.episode import MODES
@@ -101,6 +104,10 @@ class Condition:
     noise: bool = True
     config: Go1EnvConfig | None = None
     per_seed: bool = True  # stored as {seed: scores}; False: the one seed's scores directly
+    gate_mode: str | None = None  # overrides the manifest's gates (load_controller); learned gates only
+
+    def applies_to(self, manifest: dict) -> bool:
+        return self.gate_mode is None or method_spec(manifest["method"]).learned_gates
 
 
 VALIDATION = Condition(seeds=(100,), resets=16, per_seed=False)  # the only resets any choice is made on
@@ -116,6 +123,7 @@ CONDITIONS = {
     "held_out_noise_off": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, noise=False),
     "held_out_solver_converged": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, config=SOLVER_CONVERGED),
     "held_out_domain_randomization": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, config=DOMAIN_RANDOMIZATION),
+    "held_out_deterministic_gates": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, gate_mode=GateMode.DETERMINISTIC.value),
 }
 
 
@@ -133,7 +141,7 @@ def evaluate_condition(policy_dir: str | pathlib.Path, name: str) -> dict:
     runs = {}
     for seed in cond.seeds:
         scores = evaluate_policy(policy_dir, MODES, num_resets=cond.resets, steps=cond.steps, noise=cond.noise,
-                                 seed=seed, config=cond.config)
+                                 seed=seed, gate_mode=cond.gate_mode, config=cond.config)
         scores["settings"]["condition"] = name
         runs[str(seed)] = scores
     return runs if cond.per_seed else runs[str(cond.seeds[0])]
@@ -172,9 +180,14 @@ def evaluate_suite(policy_dir: str | pathlib.Path, conditions: Iterable[str] = t
     policy_io.write_manifest), so an interrupted suite keeps what it finished and resumes there.
     Returns {condition: scores} of the conditions evaluated; logs one line per condition to stderr.
     """
-    stored = read_manifest(policy_dir).get("evaluation", {})
+    manifest = read_manifest(policy_dir)
+    stored = manifest.get("evaluation", {})
     done = {}
     for name in map(condition_key, conditions):
+        if not CONDITIONS[name].applies_to(manifest):
+            print(f"[suite] {policy_dir} {name}: not for a {manifest['method']} policy, skipped", file=sys.stderr,
+                  flush=True)
+            continue
         if not force and is_complete(stored.get(name), CONDITIONS[name]):
             print(f"[suite] {policy_dir} {name}: stored, skipped", file=sys.stderr, flush=True)
             continue

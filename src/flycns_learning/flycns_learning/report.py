@@ -39,7 +39,7 @@ MODES = {"official": "O", "scripted": "S"}
 REFERENCE = "ref"  # the paper's budget label for Central and FULL, which send everything
 BLOCK = 8  # resets in one paper-protocol evaluation: the worst block is what such an evaluation could see
 EXTRAS = {"held_out_noise_off": "noise off", "held_out_solver_converged": "solver converged",
-          "held_out_domain_randomization": "domain rand."}
+          "held_out_domain_randomization": "domain rand.", "held_out_deterministic_gates": "deterministic gates"}
 MEANS = ("bits_up", "bits_down", "R_v", "NS_pct", "e_v", "e_w")
 BEGIN, END = "<!-- report:table1 begin -->", "<!-- report:table1 end -->"
 SD_OVER_EVAL = "held-out seeds"
