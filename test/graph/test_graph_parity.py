@@ -1,7 +1,7 @@
 """The distributed graph computes the in-process evaluator's system, step for step.
 
 Lockstep, same policy, seed, reset and commands: the same gate decisions at every step and
-actions within 1e-5 over 1000 steps, for FULL, a gated FlyCNS policy and Central. The gated
+actions within 1e-5 over 1000 steps, for FULL, the default policy (policies/DEFAULT, a gated FlyCNS) and Central. The gated
 run is recorded, and the audit of its bag must equal the bus statistics and the evaluator's bits.
 A policy whose routers see their channels' ages (built here from FULL) runs on the nodes' own
 records of those ages, and a policy with the diffused gate (likewise) on the nodes' own credits.
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import policy_dir
+from conftest import POLICIES, policy_dir
 from flycns_bridge.audit import audit
 from flycns_bringup.launcher import GraphConfig, run
 from flycns_bringup.parity import compare, matches
@@ -22,11 +22,12 @@ from flycns_sim.evaluation import evaluate
 from flycns_sim.policy_controller import PolicyController
 
 STEPS = 1000
+DEFAULT = (POLICIES / "DEFAULT").read_text().strip()  # the main job's policy, whichever was chosen
 
 
 @pytest.mark.parametrize("name, mode, record", [
     ("full", "scripted", False),
-    ("flycns_b025", "official", True),
+    (DEFAULT, "official", True),
     ("central", "official", False),
 ])
 def test_graph_reproduces_the_in_process_evaluator(tmp_path, name, mode, record):
