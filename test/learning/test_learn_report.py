@@ -259,3 +259,12 @@ def test_the_error_diffusion_remedy_from_a_schedule_is_labelled_by_what_its_mani
     write_policy(tmp_path, "flycns_b025_ed", evaluation=dict(held_out=eval_set([0.8] * 4)),
                  gates=dict(mode="diffused"), router_bias_from_rates=True)
     assert row(rows_for(tmp_path), variant="diffused gate + routers from a schedule")["S"] == pytest.approx(0.8)
+
+
+def test_the_default_policy_line_names_the_marker_and_the_validation_scores_it_was_chosen_on(tmp_path):
+    validation = eval_set([0.81], completed=[True] * 15 + [False])["1000"]
+    write_policy(tmp_path, "flycns_b025_age", evaluation=dict(validation=validation))
+    assert "needs `--policy`" in report.default_markdown(tmp_path, report.load_policies(tmp_path))
+    (tmp_path / "DEFAULT").write_text("flycns_b025_age\n")
+    line = report.default_markdown(tmp_path, report.load_policies(tmp_path))
+    assert "`flycns_b025_age`" in line and "official S 0.810 (1/16 falls" in line and "scripted S 0.820" in line

@@ -415,6 +415,27 @@ def validation_markdown(rows: list[dict]) -> str:
             "Table I does not use them.\n\n" + head + "\n".join(lines) + "\n")
 
 
+def default_markdown(policies_dir: pathlib.Path, policies: list[Policy]) -> str:
+    """Which policy the main job runs (policies/DEFAULT) and the validation scores it was chosen on."""
+    marker = policies_dir / "DEFAULT"
+    if not marker.is_file():
+        return "No `policies/DEFAULT`: the main job needs `--policy`.\n"
+    name = marker.read_text().strip()
+    chosen = next((p for p in policies if p.name == name), None)
+    validation = None if chosen is None else chosen.evaluation.get("validation")
+    if validation is None:
+        return f"**Default policy** (`policies/DEFAULT`): `{name}`, with no validation scores stored.\n"
+    scores = []
+    for mode, letter in MODES.items():
+        s = pool({"": validation}, mode)
+        if s is not None:
+            bits = _bits(None if s.means["bits_up"] is None else s.means["bits_up"] + s.means["bits_down"],
+                         s.means["bits_up"], s.means["bits_down"])
+            scores.append(f"{mode} S {s.S:.3f} ({s.falls}/{s.resets} falls, {bits} bits/step)")
+    return (f"**Default policy** of the main job (`policies/DEFAULT`, chosen by `scripts/choose_default` on the "
+            f"validation resets): `{name}`, validation {'; '.join(scores)}.\n")
+
+
 def to_csv(rows: list[dict], columns: tuple[str, ...]) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
@@ -469,6 +490,7 @@ def build(policies_dir: pathlib.Path, curves_dir: pathlib.Path, paper_csv: pathl
     rows, val_rows = table1_rows(policies, paper), validation_rows(policies)
     table_md = table1_caption(policies) + "\n" + table1_markdown(rows)
     val_md = validation_markdown(val_rows)
+    default_md = default_markdown(policies_dir, policies)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, text in (("table1.md", table_md), ("table1.csv", to_csv(rows, TABLE1_COLUMNS)),
@@ -482,7 +504,8 @@ def build(policies_dir: pathlib.Path, curves_dir: pathlib.Path, paper_csv: pathl
                                        out / "send_rates.png"),
     ) if f is not None]
     if readme is not None:
-        readme.write_text(splice_readme(readme.read_text(), readme_block([table_md, val_md], figures, readme.parent)))
+        readme.write_text(splice_readme(readme.read_text(),
+                                        readme_block([table_md, val_md, default_md], figures, readme.parent)))
         written.append(readme)
     print(table_md + "\n" + val_md)
     return written + figures
