@@ -19,6 +19,7 @@ import os
 import pathlib
 import secrets
 import struct
+from functools import lru_cache
 from typing import Any, Mapping
 
 import numpy as np
@@ -67,11 +68,30 @@ def finished_run_key(folder: str | pathlib.Path) -> bytes | None:
     return parse_key(path.read_text(), str(path)) if path.is_file() else None
 
 
-def mac_of_bytes(key: bytes, head: bytes, payload: bytes) -> bytes:
+@lru_cache(maxsize=8)
+def _keyed(key: bytes) -> hmac.HMAC:
+    """HMAC-SHA256 with `key` already absorbed. Every MAC of a run is under one key, so each one
+    copies this state instead of building a fresh HMAC (hmac.new fetches the digest and hashes
+    both key pads again each time): the tag is the same, bit for bit, for less work per message
+    on the control loop's path (several MACs per node per step)."""
+    return hmac.new(key, digestmod=hashlib.sha256)
+
+
+def _tag(key: bytes, *parts: Any) -> bytes:
+    """The truncated HMAC-SHA256 of the concatenation of `parts` (bytes or memoryviews: fed one
+    after the other, so a caller need not join slices of a message into a new bytes object)."""
+    h = _keyed(key).copy()
+    for part in parts:
+        h.update(part)
+    return h.digest()[:MAC_BYTES]
+
+
+def mac_of_bytes(key: bytes, head: Any, payload: Any) -> bytes:
     """The truncated MAC of a packet's freshness and content as little-endian bytes: `head` is
     episode and step (uint32), limb, direction and metadata (uint8), `payload` the 32 float32.
-    These are the packet's CDR bytes, so a receiver checks a MAC without decoding the packet."""
-    return hmac.new(key, head + payload, hashlib.sha256).digest()[:MAC_BYTES]
+    These are the packet's CDR bytes, so a receiver checks a MAC without decoding the packet
+    (either may be a memoryview into the received bytes)."""
+    return _tag(key, head, payload)
 
 
 def mac(key: bytes, episode: int, step: int, limb: int, direction: int, metadata: int, payload: Any) -> bytes:
@@ -92,16 +112,18 @@ def sign(msg: Any, key: bytes | None) -> Any:
     return msg
 
 
-def _signed_bytes(codec: Any, raw: bytes) -> tuple[bytes, int, int]:
-    """The bytes a control message's MAC covers, with its tag zeroed, and where the tag sits.
-    Not the 4-byte encapsulation header nor trailing padding: the transport may rewrite both
-    (Fast DDS pads a payload to a multiple of 4 and says so in the header's options)."""
+def _signed_parts(codec: Any, raw: bytes) -> tuple[tuple[Any, bytes, Any], int, int]:
+    """The bytes a control message's MAC covers, in three parts (before the tag, the tag zeroed,
+    after it), and where the tag sits. Not the 4-byte encapsulation header nor trailing padding:
+    the transport may rewrite both (Fast DDS pads a payload to a multiple of 4 and says so in the
+    header's options). The parts are views into `raw`, hashed in turn (as their concatenation)."""
     end = 16 + struct.unpack_from("<I", raw, 12)[0]  # the body starts after the frame_id
     phase = (end - 4) % 8
     start, stop = codec._spans(phase)["mac"]
     size = end + codec._body(phase).size
     a, b = end + start, end + stop
-    return raw[4:a] + _NO_MAC + raw[b:size], a, b
+    view = memoryview(raw)
+    return (view[4:a], _NO_MAC, view[b:size]), a, b
 
 
 def sign_raw(codec: Any, raw: bytes, key: bytes | None) -> bytes:
@@ -109,14 +131,14 @@ def sign_raw(codec: Any, raw: bytes, key: bytes | None) -> bytes:
     stamp included, so a forged or edited slot or ack fails it."""
     if key is None:
         return raw
-    covered, a, b = _signed_bytes(codec, raw)
-    return raw[:a] + hmac.new(key, covered, hashlib.sha256).digest()[:MAC_BYTES] + raw[b:]
+    parts, a, b = _signed_parts(codec, raw)
+    return raw[:a] + _tag(key, *parts) + raw[b:]
 
 
 def verify_raw(codec: Any, raw: bytes, key: bytes) -> bool:
     """Whether a control message's `mac` is the MAC of its other bytes (`raw` passed check_frame)."""
-    covered, a, b = _signed_bytes(codec, raw)
-    return hmac.compare_digest(hmac.new(key, covered, hashlib.sha256).digest()[:MAC_BYTES], raw[a:b])
+    parts, a, b = _signed_parts(codec, raw)
+    return hmac.compare_digest(_tag(key, *parts), raw[a:b])
 
 
 def verify_bytes(key: bytes, head: bytes, payload: bytes, tag: bytes) -> bool:
