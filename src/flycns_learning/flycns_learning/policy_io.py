@@ -5,7 +5,7 @@ import json
 import os
 import pathlib
 
-from flycns_bridge.gating import GateMode
+from flycns_bridge.gating import CREDIT_MODES, GateMode
 from flycns_bridge.methods import method as method_spec
 
 from .checkpoint import load_checkpoint, slim_checkpoint
@@ -14,10 +14,18 @@ from .connectome import P_BIO
 from .export import export_policy, manifest_text
 from .model import Policy, policy_for
 
-# modes whose manifest p_min is the curriculum's floor at the checkpoint (0 once annealed)
-LEARNED_GATE_MODES = (GateMode.STOCHASTIC.value, GateMode.DIFFUSED.value)
+# modes that read the routers' p_eff: their manifest p_min is the curriculum's floor at the checkpoint
+LEARNED_GATE_MODES = tuple(m.value for m in (GateMode.STOCHASTIC, GateMode.DETERMINISTIC, *CREDIT_MODES))
+PERIODIC_PHASE_RULE = "phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends"
 DIFFUSED_CREDIT_RULE = ("per channel, the sender's credit c0 = phi(limb, dir); send iff u < clip(c + p_eff, 0, 1) "
                         "(u the stochastic gate's draw); c <- c + p_eff - g (g = published); step 0 not forced")
+
+
+def _gate_rule(mode: GateMode) -> dict:
+    """The manifest's statement of a mode's own rule: the credit's, or the schedule's phase."""
+    if mode in CREDIT_MODES:
+        return dict(diffused_credit=DIFFUSED_CREDIT_RULE)
+    return dict(periodic_phase=PERIODIC_PHASE_RULE) if mode is GateMode.PERIODIC else {}
 
 
 def policy_from_checkpoint(path: str | pathlib.Path) -> tuple[Policy, dict]:
@@ -48,8 +56,7 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
         gates=dict(mode=mode, seed=comm.gate_seed,
                    p_min=spec.p_min if mode in LEARNED_GATE_MODES else (1.0 if mode == "full" else 0.0),
                    rate_up=comm.rate_up, rate_down=comm.rate_down,
-                   **(dict(diffused_credit=DIFFUSED_CREDIT_RULE) if mode == GateMode.DIFFUSED.value else
-                      dict(periodic_phase="phi(limb, dir) = ((limb + 0.5*dir)/4) mod 1; step 0 always sends"))),
+                   **_gate_rule(GateMode(mode))),
         curriculum=dict(anneal_start=comm.anneal_start, anneal_end=comm.anneal_end,
                         rule="p_min 1->0 linearly between the fractions; B_t = B + (1-B) p_min"),
         ppo=dict(vars(cfg.ppo)), action_std_final=float(ck["policy"]["log_std"].exp().mean()),
