@@ -263,8 +263,12 @@ def test_the_error_diffusion_remedy_from_a_schedule_is_labelled_by_what_its_mani
 
 def test_the_default_policy_line_names_the_marker_and_the_validation_scores_it_was_chosen_on(tmp_path):
     validation = eval_set([0.81], completed=[True] * 15 + [False])["1000"]
-    write_policy(tmp_path, "flycns_b025_age", evaluation=dict(validation=validation))
+    wide = eval_set([0.81] * 3, completed=[True] * 16)
+    write_policy(tmp_path, "flycns_b025_age", evaluation=dict(validation=validation, validation_wide=wide))
     assert "needs `--policy`" in report.default_markdown(tmp_path, report.load_policies(tmp_path))
     (tmp_path / "DEFAULT").write_text("flycns_b025_age\n")
     line = report.default_markdown(tmp_path, report.load_policies(tmp_path))
-    assert "`flycns_b025_age`" in line and "official S 0.810 (1/16 falls" in line and "scripted S 0.820" in line
+    assert "`flycns_b025_age`" in line and "validation S 0.815" in line and "2 falls" in line
+    rows = report.validation_rows(report.load_policies(tmp_path))
+    (wide_o,) = [r for r in rows if r["set"] == "validation_wide" and r["mode"] == "O"]
+    assert wide_o["seeds"] == "1000,1001,1002" and wide_o["resets"] == 48

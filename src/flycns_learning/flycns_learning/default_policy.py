@@ -1,8 +1,10 @@
 """policies/DEFAULT, the main job's policy: the best FlyCNS at 25 %, chosen on the validation resets.
 
 Candidates are the table's folders (policies/*, not the archive) of method flycns at budget 0.25,
-remedies included, whose manifest stores `evaluation.validation` (scripts/evaluate_policy --suite).
-Held-out scores are never read here: they are for reporting what was chosen.
+remedies included, whose manifest stores `evaluation.validation` and `evaluation.validation_wide`
+(scripts/evaluate_policy --suite): seeds 100-103, 16 resets each, 64 per mode, pooled. Sixteen
+resets per mode did not separate two runs of one recipe (README), hence the wider set. Held-out
+scores are never read here: they are for reporting what was chosen.
 
 The rule, in order: a candidate whose validation bits/step stay within the budget in both modes
 beats one that goes over; then the higher validation S averaged over the official and scripted
@@ -21,12 +23,13 @@ from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 METHOD, BUDGET = "flycns", 0.25
 MODES = ("official", "scripted")
 MARKER = "DEFAULT"
+KEYS = ("S", "completed")
 
 
 @dataclass(frozen=True)
 class Candidate:
     name: str
-    S: float  # validation S, mean over MODES
+    S: float  # validation S, mean over MODES of the mean over every validation reset
     falls: int
     worst_bits: float  # the higher of the two modes' mean bits/step
 
@@ -46,12 +49,19 @@ def candidate(name: str, manifest: dict) -> Candidate | None:
     """The validation record of a FlyCNS-at-25 % folder; None for any other folder or without one."""
     if manifest.get("method") != METHOD or manifest.get("budget") != BUDGET:
         return None
-    v = manifest.get("evaluation", {}).get("validation")
-    if not v or not all(mode in v for mode in MODES):
+    evaluation = manifest.get("evaluation", {})
+    runs = [evaluation.get("validation"), *evaluation.get("validation_wide", {None: None}).values()]
+    if not all(run and all(mode in run for mode in MODES) for run in runs):
+        print(f"[default_policy] {name}: no complete validation and validation_wide scores "
+              f"(scripts/evaluate_policy policies/{name} --suite --write); not a candidate", file=sys.stderr)
         return None
-    falls = sum(v[mode]["per_reset"]["completed"].count(False) for mode in MODES)
-    return Candidate(name, sum(v[mode]["S"] for mode in MODES) / len(MODES), falls,
-                     max(v[mode]["bits_up"] + v[mode]["bits_down"] for mode in MODES))
+    per_reset = {mode: [r for run in runs for r in zip(*(run[mode]["per_reset"][k] for k in KEYS))] for mode in MODES}
+    S = {mode: sum(r[0] for r in rows) / len(rows) for mode, rows in per_reset.items()}
+    # bits/step: the summaries' means weighted by resets (a reset that fell at once has no per-reset value)
+    bits = {mode: sum((run[mode]["bits_up"] + run[mode]["bits_down"]) * len(run[mode]["per_reset"]["S"]) for run in runs)
+            / sum(len(run[mode]["per_reset"]["S"]) for run in runs) for mode in MODES}
+    falls = sum(not r[1] for rows in per_reset.values() for r in rows)
+    return Candidate(name, sum(S.values()) / len(MODES), falls, max(bits.values()))
 
 
 def candidates(policies_dir: pathlib.Path) -> list[Candidate]:

@@ -111,6 +111,9 @@ class Condition:
 
 
 VALIDATION = Condition(seeds=(100,), resets=16, per_seed=False)  # the only resets any choice is made on
+# More validation resets, for choices between policies too close for 16 (policies/DEFAULT: seed 100's
+# and these pooled, 64 per mode); seed 100 alone stays what a PERIODIC entry is calibrated on.
+VALIDATION_WIDE = Condition(seeds=(101, 102, 103), resets=16)
 HELD_OUT_SEEDS = (1000, 1001, 1002, 1003)  # never used for a choice
 HELD_OUT_RESETS = 16
 # Enough iterations that the Newton solver stops on its tolerance: see Go1EnvConfig.solver_iterations.
@@ -119,6 +122,7 @@ DOMAIN_RANDOMIZATION = replace(Go1EnvConfig(), domain_randomization=replace(
     Go1EnvConfig().domain_randomization, enable=True))
 CONDITIONS = {
     "validation": VALIDATION,
+    "validation_wide": VALIDATION_WIDE,
     "held_out": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS),
     "held_out_noise_off": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, noise=False),
     "held_out_solver_converged": Condition(HELD_OUT_SEEDS, HELD_OUT_RESETS, config=SOLVER_CONVERGED),

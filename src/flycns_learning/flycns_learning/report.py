@@ -288,12 +288,14 @@ def validation_rows(policies: list[Policy]) -> list[dict]:
         for key, entry in p.evaluation.items():
             if key.startswith("held_out"):
                 continue
+            per_seed = "settings" not in entry  # {seed: scores}, as validation_wide stores them
+            settings = next(iter(entry.values()))["settings"] if per_seed else entry["settings"]
+            seeds = ",".join(entry) if per_seed else settings.get("seed")
             for mode, letter in MODES.items():
-                s = pool({"": entry}, mode)
+                s = pool(entry if per_seed else {"": entry}, mode)
                 if s is None:
                     continue
-                settings = entry["settings"]
-                rows.append(dict(policy=p.name, set=key, seeds=settings.get("seed"), resets=s.resets,
+                rows.append(dict(policy=p.name, set=key, seeds=seeds, resets=s.resets,
                                  noise="on" if settings.get("noise") else "off", mode=letter, S=_round(s.S),
                                  C_up=_round(s.means["bits_up"], 1), C_down=_round(s.means["bits_down"], 1),
                                  falls=s.falls))
@@ -420,20 +422,16 @@ def default_markdown(policies_dir: pathlib.Path, policies: list[Policy]) -> str:
     marker = policies_dir / "DEFAULT"
     if not marker.is_file():
         return "No `policies/DEFAULT`: the main job needs `--policy`.\n"
+    from . import default_policy
+
     name = marker.read_text().strip()
     chosen = next((p for p in policies if p.name == name), None)
-    validation = None if chosen is None else chosen.evaluation.get("validation")
-    if validation is None:
-        return f"**Default policy** (`policies/DEFAULT`): `{name}`, with no validation scores stored.\n"
-    scores = []
-    for mode, letter in MODES.items():
-        s = pool({"": validation}, mode)
-        if s is not None:
-            bits = _bits(None if s.means["bits_up"] is None else s.means["bits_up"] + s.means["bits_down"],
-                         s.means["bits_up"], s.means["bits_down"])
-            scores.append(f"{mode} S {s.S:.3f} ({s.falls}/{s.resets} falls, {bits} bits/step)")
+    scored = None if chosen is None else default_policy.candidate(name, chosen.manifest)
+    if scored is None:
+        return f"**Default policy** (`policies/DEFAULT`): `{name}`, with no complete validation scores stored.\n"
     return (f"**Default policy** of the main job (`policies/DEFAULT`, chosen by `scripts/choose_default` on the "
-            f"validation resets): `{name}`, validation {'; '.join(scores)}.\n")
+            f"validation resets, seeds 100-103): `{name}`, validation S {scored.S:.3f} (official and scripted "
+            f"averaged), {scored.falls} falls in both modes' 128 resets, at most {scored.worst_bits:.0f} bits/step.\n")
 
 
 def to_csv(rows: list[dict], columns: tuple[str, ...]) -> str:
