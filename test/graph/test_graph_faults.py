@@ -239,7 +239,9 @@ def test_a_corrupt_policy_is_refused_with_the_reason(tmp_path):
 def _control_forger(injector_ref: list) -> Callable[[BodyState], list[tuple[str, bytes]]]:
     """An outsider who read the bus_id: at every step an ack that limb 2 sent nothing (the
     coordinator would go on without its packet), a full-stroke command for limb 1 and a state
-    for limb 3 with its joints bent, and at step 150 a STOP slot."""
+    for limb 3 with its joints bent, and from step 150 on a STOP slot at every step (not one alone:
+    on a quiet machine the lockstep graph reaches step 150 within a second, and a single forgery
+    could go out before the injector had matched the slot topic or read the bus_id)."""
     slots, acks = wire.codec(BusSlot), wire.codec(SlotAck)
     commands, states = wire.codec(LimbCommand), wire.codec(LimbState)
 
@@ -254,7 +256,7 @@ def _control_forger(injector_ref: list) -> Callable[[BodyState], list[tuple[str,
         state.episode, state.step, state.limb, state.joint_pos = episode, step, 3, np.full(3, 0.5, np.float32)
         out = [(ASCEND_ACK_TOPIC, acks.serialize(ack)), (FORGED_COMMAND, commands.serialize(command)),
                (FORGED_STATE, states.serialize(state))]
-        if step == 150:
+        if step >= 150:
             stop = slots.new()
             stop.bus_id, stop.episode, stop.step, stop.phase = bus_id, episode, step, BusSlot.PHASE_STOP
             out.append((SLOT_TOPIC, slots.serialize(stop)))
@@ -271,10 +273,15 @@ def test_forged_slots_acks_states_and_commands_are_refused_when_they_carry_no_va
     injector = Injector(_control_forger(holder))
     holder.append(injector)
     try:
-        if not authenticate:  # the comparison: the forged STOP ends the run for the nodes that take it
-            with pytest.raises(RuntimeError):
-                run(GraphConfig(policy=policy, out=tmp_path, commands="scripted", steps=STEPS, timeout=120,
-                                authenticate=False))
+        if not authenticate:  # the comparison: without MACs the forgeries steer or stop the run
+            try:
+                summary = run(GraphConfig(policy=policy, out=tmp_path, commands="scripted", steps=STEPS,
+                                          timeout=120, authenticate=False))
+            except RuntimeError:
+                return  # the forged STOP ended the run for the nodes that took it; the rest timed out
+            # every node took the STOP (a clean, early end), or the forged commands moved the legs
+            actions = np.load(tmp_path / "sim_trace.npz")["episode_0/action"]
+            assert summary["steps"] < STEPS or not np.allclose(actions, ref.trajectory["action"][0], atol=1e-5)
             return
         summary = run(GraphConfig(policy=policy, out=tmp_path, commands="scripted", steps=STEPS, timeout=300))
     finally:
