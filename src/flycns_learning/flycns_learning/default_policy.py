@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 
+from .report import pool
+
 METHOD, BUDGET = "flycns", 0.25
 MODES = ("official", "scripted")
 MARKER = "DEFAULT"
-KEYS = ("S", "completed")
 
 
 @dataclass(frozen=True)
@@ -55,13 +56,9 @@ def candidate(name: str, manifest: dict) -> Candidate | None:
         print(f"[default_policy] {name}: no complete validation and validation_wide scores "
               f"(scripts/evaluate_policy policies/{name} --suite --write); not a candidate", file=sys.stderr)
         return None
-    per_reset = {mode: [r for run in runs for r in zip(*(run[mode]["per_reset"][k] for k in KEYS))] for mode in MODES}
-    S = {mode: sum(r[0] for r in rows) / len(rows) for mode, rows in per_reset.items()}
-    # bits/step: the summaries' means weighted by resets (a reset that fell at once has no per-reset value)
-    bits = {mode: sum((run[mode]["bits_up"] + run[mode]["bits_down"]) * len(run[mode]["per_reset"]["S"]) for run in runs)
-            / sum(len(run[mode]["per_reset"]["S"]) for run in runs) for mode in MODES}
-    falls = sum(not r[1] for rows in per_reset.values() for r in rows)
-    return Candidate(name, sum(S.values()) / len(MODES), falls, max(bits.values()))
+    pooled = [pool(dict(enumerate(runs)), mode) for mode in MODES]  # the report's pooling over resets
+    return Candidate(name, sum(s.S for s in pooled) / len(MODES), sum(s.falls for s in pooled),
+                     max(s.means["bits_up"] + s.means["bits_down"] for s in pooled))
 
 
 def candidates(policies_dir: pathlib.Path) -> list[Candidate]:
