@@ -216,6 +216,7 @@ def test_a_warm_start_from_rates_sets_each_router_to_its_directions_rate_and_tra
     assert gates["mode"] == "diffused" and gates["p_min"] == 0.0 and "credit" in gates["diffused_credit"]
     assert "periodic_phase" not in gates and manifest["router_bias_from_rates"] is True
     assert (gates["rate_up"], gates["rate_down"]) == (0.0993, 0.3804)
+    assert manifest["training_path"] == "warm-start+ppo" and manifest["parent_checkpoint"] == str(parent_ck)
 
 
 # From the code before the diffused gate: sha256 of the sends of three rollouts (FakeEnv(8), fp32,

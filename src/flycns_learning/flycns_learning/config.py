@@ -129,7 +129,7 @@ class TrainConfig:
     total_steps: int = 5_000_000  # env interactions of the PPO phase
     out_dir: str = "runs/full"
     init_checkpoint: str | None = None  # warm start (e.g. a FULL checkpoint for gated methods)
-    dagger: bool = False  # path "distill+ppo" when True (or when init_checkpoint comes from one)
+    dagger: bool = False  # path "distill+ppo" when True; "warm-start+ppo" from init_checkpoint without it
     dagger_cfg: DaggerConfig = field(default_factory=DaggerConfig)
     # "full": distil with every gate open; "learned": through the gated bus with straight-through
     # gates under the budget (gated methods; gated_dagger.py), so the routers learn before PPO starts
