@@ -2,6 +2,9 @@
 DAgger), export and the in-process evaluator; and the warm start whose routers begin at given rates."""
 import dataclasses
 import json
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -25,6 +28,7 @@ from flycns_learning.runner import Trainer, collect_rollout
 from flycns_learning.storage import compute_gae
 from flycns_sim.observation import split_observation
 
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 DIFFUSED = CommConfig("flycns", budget=0.25, anneal_end=0.5, learned_gate="diffused")
 
 
@@ -217,6 +221,25 @@ def test_a_warm_start_from_rates_sets_each_router_to_its_directions_rate_and_tra
     assert "periodic_phase" not in gates and manifest["router_bias_from_rates"] is True
     assert (gates["rate_up"], gates["rate_down"]) == (0.0993, 0.3804)
     assert manifest["training_path"] == "warm-start+ppo" and manifest["parent_checkpoint"] == str(parent_ck)
+
+
+def test_train_start_only_saves_the_warm_start_before_any_iteration(tmp_path):
+    """The remedies' start point (docs/experiments.md's warm-start table) is a command."""
+    parent = ROOT / "policies" / "periodic_b025" / "checkpoint.pt"
+    out = tmp_path / "start"
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "train"), "--method", "flycns", "--budget", "0.25",
+                    "--init", str(parent), "--gate", "diffused", "--router-bias-from-rates", "--no-dagger",
+                    "--start-only", "--num-envs", "8", "--env-threads", "1", "--torch-threads", "1",
+                    "--out", str(out)], check=True, capture_output=True)
+    ck, src = load_checkpoint(out / "checkpoint.pt"), load_checkpoint(parent)
+    assert ck["iteration"] == 0 and ck["env_steps"] == 0
+    up, down = schedule_rates(parent)
+    pol = ck["policy"]
+    for key, rate in (("limb.router_up.2", up), ("coordinator.router_down.2", down)):
+        assert torch.all(pol[f"{key}.weight"] == 0)
+        torch.testing.assert_close(torch.sigmoid(pol[f"{key}.bias"]), torch.full_like(pol[f"{key}.bias"], rate))
+    heads = [k for k in pol if "router" not in k and k != "log_std"]
+    assert heads and all(torch.equal(pol[k], src["policy"][k]) for k in heads)  # the parent's, not updated
 
 
 # From the code before the diffused gate: sha256 of the sends of three rollouts (FakeEnv(8), fp32,

@@ -131,17 +131,6 @@ def test_resume_from_a_source_seeds_the_run_once_and_then_its_own_progress_wins(
     assert again.try_resume() and again.iteration == 2
 
 
-def test_zero_steps_saves_the_start_point_without_an_update(tmp_path):
-    t = _trainer(tmp_path / "start", lambda: FakeEnv(8, seed=3))
-    t.cfg.total_steps = 0
-    before = _params(t).clone()
-    t.run()
-    assert t.total_iterations == 0 and t.iteration == 0
-    saved = torch.load(tmp_path / "start" / "checkpoint.pt", weights_only=False)
-    assert saved["iteration"] == 0
-    torch.testing.assert_close(_params(t), before, rtol=0, atol=0)
-
-
 def test_resume_from_a_missing_checkpoint_names_it(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint to resume from"):
         adopt_checkpoint(tmp_path / "out", tmp_path / "nowhere.pt")

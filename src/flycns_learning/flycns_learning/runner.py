@@ -243,8 +243,6 @@ class Trainer:
 
     @property
     def total_iterations(self) -> int:
-        if self.cfg.total_steps == 0:  # the start point alone: the warm start, saved without an update
-            return 0
         return max(1, self.cfg.total_steps // self.steps_per_iter)
 
     def pretrain_dagger(self) -> dict:
