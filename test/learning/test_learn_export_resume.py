@@ -158,6 +158,9 @@ def test_ctrl_c_during_training_stops_at_the_iteration_boundary_with_a_checkpoin
     again = _trainer(tmp_path, lambda: FakeEnv(8, seed=3))
     assert again.try_resume() and again.iteration == 2
     assert signal.getsignal(signal.SIGINT) is before  # the caller's Ctrl-C handling is back
+    again.run()
+    segments = again.history["segments"]  # each start of the run, with the code that ran it
+    assert [s["from_iteration"] for s in segments] == [0, 2] and all("commit" in s for s in segments)
 
 
 def test_in_training_evaluation_scores_the_policy_every_n_iterations_and_at_the_end(tmp_path):

@@ -1,5 +1,6 @@
 """scripts/sweep's queue: an entry's extra scripts/train flags, and the Table I queue's order."""
 import importlib.machinery
+import json
 import importlib.util
 import pathlib
 import sys
@@ -72,3 +73,22 @@ def test_the_diffused_gate_entries_start_from_periodic_with_its_rates_and_no_dag
         assert a.init == "policies/periodic_b025/checkpoint.pt" and a.gate == "diffused"
         assert a.router_bias_from_rates and a.rate_up is None and not a.dagger  # rates: the parent's manifest
         assert (a.steps, a.lr, a.anneal_end) == (24000000, 1e-4, 0.0)
+
+
+def test_the_recorded_commands_drop_the_one_off_resume_and_name_paths_from_the_repository_root():
+    sweep = _sweep()
+    root = str(sweep.ROOT)
+    cmd = ["scripts/train", "--method", "asym", "--steps", "10", "--out", f"{root}/runs/sweep/x",
+           "--resume-from", f"{root}/sweep/parked/x/checkpoint.pt"]
+    rec = sweep.commands("x", cmd)
+    assert rec["train"] == "scripts/train --method asym --steps 10 --out runs/sweep/x"
+    assert rec["export"] == "scripts/export_policy runs/sweep/x/checkpoint.pt policies/x"
+    assert rec["evaluate"] == "scripts/evaluate_policy policies/x --suite --write" and "x" in rec["sweep"]
+
+
+def test_a_periodic_entrys_rates_trace_to_the_asym_validation_evaluation_they_came_from():
+    sweep = _sweep()
+    src = sweep.rates_source("asym_b025")
+    gates = json.loads((REPO / "policies" / "periodic_b025" / "manifest.json").read_text())["gates"]
+    assert (src["rate_up"], src["rate_down"]) == (gates["rate_up"], gates["rate_down"])
+    assert src["evaluation"] == "validation" and src["mode"] == "official" and src["settings"]["seed"] == 100

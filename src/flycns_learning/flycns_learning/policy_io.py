@@ -49,7 +49,7 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
                        total=ck["env_steps"] + h.get("interactions_pretrain", 0)),
         # a warm start without DAgger names its own step; the parent's path is in the parent's manifest
         training_path="warm-start+ppo" if cfg.init_checkpoint and not cfg.dagger else h.get("path", "scratch"),
-        parent_checkpoint=h.get("parent"),
+        parent_checkpoint=h.get("parent"), training_segments=h.get("segments"),
         # remedy 3: the routers started at the parent schedule's rates (gates.rate_up / rate_down)
         router_bias_from_rates=cfg.router_bias_from_rates,
         wall_time_s=dict(ppo=round(ck["wall"], 1), pretrain=round(h.get("wall_pretrain_s", 0.0), 1)),

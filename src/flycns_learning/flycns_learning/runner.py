@@ -27,6 +27,7 @@ from .bus import BusState, SampledGates
 from .checkpoint import load_checkpoint, save_checkpoint, truncate_progress
 from .config import PPOConfig, TrainConfig
 from .dagger import run_dagger
+from .export import source_commit
 from .gated_dagger import run_gated_dagger
 from .model import ActorCritic, Critic, policy_for, set_router_rates, widen_router_inputs
 from .ppo import gate_log_prob, gaussian_log_prob, pi_lagrangian, ppo_losses, ppo_update
@@ -332,6 +333,9 @@ class Trainer:
     def run(self, max_wall_s: float | None = None, log_every: int = 1) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(asdict(self.cfg), indent=1))
+        # which code trained which part of a run that was stopped and resumed (the manifest's record)
+        self.history.setdefault("segments", []).append(
+            dict(commit=source_commit(), from_iteration=self.iteration, started=time.strftime("%Y-%m-%dT%H:%M:%S")))
         csv_path = self.out / "progress.csv"
         last_ck, t_start = time.time(), time.time()
         writer = None
