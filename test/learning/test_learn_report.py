@@ -272,3 +272,48 @@ def test_the_default_policy_line_names_the_marker_and_the_validation_scores_it_w
     rows = report.validation_rows(report.load_policies(tmp_path))
     (wide_o,) = [r for r in rows if r["set"] == "validation_wide" and r["mode"] == "O"]
     assert wide_o["seeds"] == "1000,1001,1002" and wide_o["resets"] == 48
+
+
+def test_the_papers_locomotion_metrics_sit_beside_ours_in_csv_and_markdown(tmp_path):
+    write_policy(tmp_path, "flycns_b025", evaluation=dict(held_out=eval_set([0.8] * 4)))
+    write_policy(tmp_path, "flycns_b025_age", evaluation=dict(held_out=eval_set([0.8] * 4)),
+                 dims=dict(router_sees_age=True))
+    rows = rows_for(tmp_path)
+    paper = report.read_paper(PAPER)[("flycns", "0.25", "O")]
+    (c,) = [c for c in csv.DictReader(io.StringIO(report.to_csv(rows, report.TABLE1_COLUMNS)))
+            if (c["method"], c["budget"], c["mode"], c["variant"]) == ("flycns", "0.25", "O", "")]
+    assert [float(c[f"paper_{k}"]) for k in ("R_v", "NS_pct", "e_v", "e_w")] == [
+        float(paper[k]) for k in ("R_v", "NS_pct", "e_v", "e_w")]
+    cells = markdown_cells(report.table1_markdown(rows))
+    assert cells["R_v (paper)"] == f"0.900 ({float(paper['R_v']):.3f})"  # ours: summary()'s R_v of 0.9
+    assert cells["e_ω (paper)"] == f"0.190 ({float(paper['e_w']):.3f})"
+    age = markdown_cells(report.table1_markdown(rows), method="FlyCNS + age routers")
+    assert age["NS % (paper)"] == "0.200" and row(rows, variant="age routers")["paper_R_v"] is None
+
+
+def test_a_paper_row_without_a_policy_shows_the_papers_metrics_beside_a_dash(tmp_path):
+    write_policy(tmp_path, "flycns_b025", evaluation=dict(held_out=eval_set([0.8] * 4)))
+    cells = markdown_cells(report.table1_markdown(rows_for(tmp_path)), method="ASYM", budget="50 %")
+    assert cells["R_v (paper)"] == "– (0.694)" and cells["NS % (paper)"] == "– (10.036)"
+
+
+def test_central_has_no_bus_so_it_gets_no_send_rate_panel(tmp_path):
+    rates = ([0.0] * 4, [0.0] * 4)
+    write_policy(tmp_path, "central", method="central", budget=None,
+                 evaluation=dict(held_out=eval_set([0.9] * 4, send_rates=rates)))
+    write_policy(tmp_path, "flycns_b025", evaluation=dict(held_out=eval_set([0.8] * 4, send_rates=rates)))
+    assert list(report.send_rates(report.load_policies(tmp_path))) == ["flycns_b025"]
+
+
+def test_stale_names_the_files_a_changed_manifest_would_rewrite(tmp_path):
+    policies, out, readme = tmp_path / "policies", tmp_path / "out", tmp_path / "README.md"
+    write_policy(policies, "flycns_b025", evaluation=dict(held_out=eval_set([0.8] * 4)))
+    readme.write_text(f"intro\n{report.BEGIN}\n{report.END}\n")
+    generate = lambda: report.generate(policies, tmp_path / "no_curves", PAPER, out, readme)  # noqa: E731
+    assert report.stale(generate()) == [out / n for n in ("table1.md", "table1.csv", "validation.md",
+                                                            "validation.csv")] + [readme]
+    report.build(policies, tmp_path / "no_curves", PAPER, out, readme)
+    assert report.stale(generate()) == []
+    write_policy(policies, "asym_b025", method="asym", evaluation=dict(noise_on=eval_set([0.3])["1000"]))
+    assert report.stale(generate()) == [out / "table1.md", out / "table1.csv", out / "validation.md",
+                                        out / "validation.csv", readme]

@@ -8,8 +8,8 @@ Reads policies/*/manifest.json (not policies/archive/), sweep/curves/*.csv and t
   validation.md, validation.csv  every other stored score (validation, earlier protocols): resets
                                  that choices were made on, so never part of Table I
   s_vs_bits.png                  S against bits/step, both modes, the paper's points overlaid
-  learning_curves_b025.png       official S during training at 25 % (sweep/curves/*_b025*.csv)
-  send_rates.png                 per-limb, per-direction send rates, where the manifests store them
+  learning_curves_b025.png       the trainer's in-training eval_S at 25 % (sweep/curves/*_b025*.csv)
+  send_rates.png                 per-limb, per-direction send rates of the policies on the bus, where stored
 
 --readme rewrites README.md between its `<!-- report:table1 begin -->` and
 `<!-- report:table1 end -->` markers with the tables and figure links; the rest is left as it is.
@@ -28,7 +28,9 @@ import os
 import pathlib
 import statistics
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 from flycns_bridge.methods import method as method_spec
@@ -41,6 +43,8 @@ BLOCK = 8  # resets in one paper-protocol evaluation: the worst block is what su
 EXTRAS = {"held_out_noise_off": "noise off", "held_out_solver_converged": "solver converged",
           "held_out_domain_randomization": "domain rand.", "held_out_deterministic_gates": "deterministic gates"}
 MEANS = ("bits_up", "bits_down", "R_v", "NS_pct", "e_v", "e_w")
+# The locomotion metrics the paper reports per row too: column name -> markdown label and digits (the paper's 3)
+LOCOMOTION = {"R_v": ("R_v", 3), "NS_pct": ("NS %", 3), "e_v": ("e_v", 3), "e_w": ("e_ω", 3)}
 BEGIN, END = "<!-- report:table1 begin -->", "<!-- report:table1 end -->"
 SD_OVER_EVAL = "held-out seeds"
 SD_OVER_TRAINING = "training seeds"
@@ -58,7 +62,8 @@ TABLE1_COLUMNS = (
     "method", "variant", "budget", "mode", "policies", "train_seeds", "S", "S_sd", "S_sd_over", "C", "C_up", "C_down",
     "pass", "pass_of", "R_v", "NS_pct", "e_v", "e_w", "falls", "resets", "worst_block_bits", "bit_limit",
     *(f"{key.removeprefix('held_out_')}_{field}" for key in EXTRAS for field in ("S", "falls", "resets")),
-    "paper_S", "paper_S_sd", "paper_C", "paper_C_up", "paper_C_down", "paper_pass", "interactions", "interactions_ppo", "wall_s",
+    "paper_S", "paper_S_sd", "paper_C", "paper_C_up", "paper_C_down", "paper_pass",
+    *(f"paper_{key}" for key in LOCOMOTION), "interactions", "interactions_ppo", "wall_s",
 )
 VALIDATION_COLUMNS = ("policy", "set", "seeds", "resets", "noise", "mode", "S", "C_up", "C_down", "falls")
 
@@ -223,7 +228,8 @@ def _extras(policies: list[Policy], mode: str) -> dict:
 def _paper_columns(row: dict | None) -> dict:
     num = lambda key: float(row[key]) if row and row.get(key) else None  # noqa: E731
     return dict(paper_S=num("S_mean"), paper_S_sd=num("S_sd"), paper_C=num("C"), paper_C_up=num("C_up"),
-                paper_C_down=num("C_down"), paper_pass=int(row["pass"]) if row and row.get("pass") else None)
+                paper_C_down=num("C_down"), paper_pass=int(row["pass"]) if row and row.get("pass") else None,
+                **{f"paper_{key}": num(key) for key in LOCOMOTION})
 
 
 def _training_cost(policies: list[Policy]) -> dict:
@@ -251,7 +257,7 @@ def table1_row(method: str, budget: str, mode: str, policies: list[Policy], pape
                C_down=_round(down, 1))
     row["pass"] = sum(bool(s.passed) for s in scored) if some else None
     row["pass_of"] = len(scored) if some else None
-    row.update({key: _round(_mean([s.means[key] for s in scored])) for key in ("R_v", "NS_pct", "e_v", "e_w")})
+    row.update({key: _round(_mean([s.means[key] for s in scored])) for key in LOCOMOTION})
     row.update(falls=sum(s.falls for s in scored) if some else None,
                resets=sum(s.resets for s in scored) if some else None,
                worst_block_bits=_round(max(blocks), 1) if some and on_bus and None not in blocks else None,
@@ -337,6 +343,13 @@ def _extra_cell(row: dict, name: str) -> str:
     return "–" if s is None else f"{s:.3f} ({_ratio(row[f'{name}_falls'], row[f'{name}_resets'])})"
 
 
+def _with_paper(row: dict, key: str) -> str:
+    """Ours, then the paper's in parentheses where it reports one: side by side without a column each."""
+    digits = LOCOMOTION[key][1]
+    paper = row[f"paper_{key}"]
+    return _num(row[key], digits) + ("" if paper is None else f" ({paper:.{digits}f})")
+
+
 def _paper_s(row: dict) -> str:
     if row["paper_S"] is None:
         return "–"
@@ -361,15 +374,16 @@ def stored_extras(rows: list[dict]) -> list[str]:
 def table1_markdown(rows: list[dict]) -> str:
     extras = stored_extras(rows)
     labels = {key.removeprefix("held_out_"): label for key, label in EXTRAS.items()}
-    head = ["method", "budget", "mode", "policy", "S", "C (up / down)", "pass", "R_v", "NS %", "e_v", "e_ω", "falls",
+    head = ["method", "budget", "mode", "policy", "S", "C (up / down)", "pass",
+            *(f"{label} (paper)" for label, _ in LOCOMOTION.values()), "falls",
             "worst 8-reset C / limit", *(f"S {labels[n]} (falls)" for n in extras), "paper S",
             "paper C (up / down)", "paper pass", "interactions (PPO), wall per run"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [method_label(r["method"], r["variant"]), budget_display(r["budget"]),
                  r["mode"], r["policies"] or "–", _s_cell(r), _bits(r["C"], r["C_up"], r["C_down"]),
-                 _ratio(r["pass"], r["pass_of"]), _num(r["R_v"], 3), _num(r["NS_pct"], 2), _num(r["e_v"], 3),
-                 _num(r["e_w"], 3), _ratio(r["falls"], r["resets"]), _worst_cell(r),
+                 _ratio(r["pass"], r["pass_of"]), *(_with_paper(r, key) for key in LOCOMOTION),
+                 _ratio(r["falls"], r["resets"]), _worst_cell(r),
                  *(_extra_cell(r, n) for n in extras), _paper_s(r), _bits(r["paper_C"], r["paper_C_up"],
                  r["paper_C_down"]), _ratio(r["paper_pass"], PAPER_SEEDS),
                  _cost_cell(r)]
@@ -399,7 +413,9 @@ def table1_caption(policies: list[Policy]) -> str:
         f"† one training seed: the sd is over its held-out evaluation seeds, which is not the paper's seed sd. "
         f"C: logical bits per control step, mean over resets (FULL = {FULL_BITS_PER_STEP}). pass: training seeds "
         f"meeting the paper's criterion (no fall, R_v ≥ {metrics.PASS_MIN_SPEED_RATIO:.2f}, NS ≤ "
-        f"{metrics.PASS_MAX_NEAR_STATIC_PCT:g} %) on all their held-out resets. falls: resets that fell / resets. "
+        f"{metrics.PASS_MAX_NEAR_STATIC_PCT:g} %) on all their held-out resets. R_v (realized / commanded planar speed), "
+        f"NS % (near-static percentage), e_v, e_ω (RMSE, m/s and rad/s): mean over resets and training seeds, the "
+        f"paper's value in parentheses where it reports one (a remedy row has none). falls: resets that fell / resets. "
         f"worst {BLOCK}-reset C: the highest mean bits/step of {BLOCK} consecutive held-out resets (one "
         f"paper-sized evaluation) against the budget's limit B × {FULL_BITS_PER_STEP}. Paper: 206M interactions "
         f"per run on a GPU, {PAPER_SEEDS} seeds, {BLOCK} resets; ours: interactions and wall time per run as the manifests record them. "
@@ -460,6 +476,8 @@ def send_rates(policies: list[Policy]) -> dict[str, dict[str, tuple[list[float],
     """policy -> mode -> (up, down) per limb, averaged over the held-out seeds that store them."""
     out = {}
     for p in policies:
+        if not method_spec(p.manifest["method"]).modular:  # Central has no bus: nothing to show but an empty panel
+            continue
         modes = {}
         for mode in MODES:
             found = [s[mode] for s in p.evaluation.get("held_out", {}).values()
@@ -478,35 +496,58 @@ def learning_curves(folder: pathlib.Path) -> dict[str, list[tuple[int, float]]]:
     return {p.stem: curve for p in paths if (curve := read_curve(p))}
 
 
-def build(policies_dir: pathlib.Path, curves_dir: pathlib.Path, paper_csv: pathlib.Path, out: pathlib.Path,
-          readme: pathlib.Path | None = None) -> list[pathlib.Path]:
-    """Write the tables and figures under out (and splice the README); the paths written."""
-    from . import report_figures
+@dataclass(frozen=True)
+class Generated:
+    """What build writes, held in memory: text files by path, and the figures still to draw by path."""
+    texts: dict[pathlib.Path, str]
+    figures: dict[pathlib.Path, Callable[[pathlib.Path], pathlib.Path]]
+    console: str  # the tables, as build prints them
+
+
+def generate(policies_dir: pathlib.Path, curves_dir: pathlib.Path, paper_csv: pathlib.Path, out: pathlib.Path,
+             readme: pathlib.Path | None = None) -> Generated:
+    """Everything build would write, drawing nothing, so a test can compare it with what is committed."""
+    from . import report_figures  # matplotlib itself loads only when a figure is drawn
 
     policies = load_policies(policies_dir)
     paper = read_paper(paper_csv)
     rows, val_rows = table1_rows(policies, paper), validation_rows(policies)
     table_md = table1_caption(policies) + "\n" + table1_markdown(rows)
     val_md = validation_markdown(val_rows)
-    default_md = default_markdown(policies_dir, policies)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, text in (("table1.md", table_md), ("table1.csv", to_csv(rows, TABLE1_COLUMNS)),
-                       ("validation.md", val_md), ("validation.csv", to_csv(val_rows, VALIDATION_COLUMNS))):
-        (out / name).write_text(text)
-        written.append(out / name)
-    figures = [f for f in (
-        report_figures.plot_s_vs_bits(rows, out / "s_vs_bits.png"),
-        report_figures.plot_learning_curves(learning_curves(curves_dir), paper, out / "learning_curves_b025.png"),
-        report_figures.plot_send_rates(send_rates(policies), {p.name: p.budget for p in policies},
-                                       out / "send_rates.png"),
-    ) if f is not None]
+    curves, rates = learning_curves(curves_dir), send_rates(policies)
+    # a figure with nothing to show is not drawn, and the README links only those that are
+    figures: dict[pathlib.Path, Callable[[pathlib.Path], pathlib.Path]] = {
+        out / "s_vs_bits.png": partial(report_figures.plot_s_vs_bits, rows)}
+    if curves:
+        figures[out / "learning_curves_b025.png"] = partial(report_figures.plot_learning_curves, curves, paper)
+    if rates:
+        figures[out / "send_rates.png"] = partial(report_figures.plot_send_rates, rates,
+                                                  {p.name: p.budget for p in policies})
+    texts = {out / "table1.md": table_md, out / "table1.csv": to_csv(rows, TABLE1_COLUMNS),
+             out / "validation.md": val_md, out / "validation.csv": to_csv(val_rows, VALIDATION_COLUMNS)}
     if readme is not None:
-        readme.write_text(splice_readme(readme.read_text(),
-                                        readme_block([table_md, val_md, default_md], figures, readme.parent)))
-        written.append(readme)
-    print(table_md + "\n" + val_md)
-    return written + figures
+        block = readme_block([table_md, val_md, default_markdown(policies_dir, policies)], list(figures), readme.parent)
+        texts[readme] = splice_readme(readme.read_text(), block)
+    return Generated(texts, figures, table_md + "\n" + val_md)
+
+
+def stale(generated: Generated) -> list[pathlib.Path]:
+    """The text files that differ from what build would write. Figures are not compared: their bytes
+    change with the matplotlib version and font, not only with the numbers."""
+    return [path for path, text in generated.texts.items() if not path.is_file() or path.read_text() != text]
+
+
+def build(policies_dir: pathlib.Path, curves_dir: pathlib.Path, paper_csv: pathlib.Path, out: pathlib.Path,
+          readme: pathlib.Path | None = None) -> list[pathlib.Path]:
+    """Write the tables and figures under out (and splice the README); the paths written."""
+    generated = generate(policies_dir, curves_dir, paper_csv, out, readme)
+    out.mkdir(parents=True, exist_ok=True)
+    for path, text in generated.texts.items():
+        path.write_text(text)
+    for path, draw in generated.figures.items():
+        draw(path)
+    print(generated.console)
+    return [*generated.texts, *generated.figures]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ import pathlib
 
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 
+from .config import TrainConfig
 from .report import MODES, PAPER_METHOD, REFERENCE, budget_display
 
 LIMBS = ("FR", "FL", "RR", "RL")
@@ -64,18 +65,17 @@ def plot_s_vs_bits(rows: list[dict], path: pathlib.Path) -> pathlib.Path:
                 Line2D([], [], color="k", marker="s", markerfacecolor="none", lw=0, label="paper"),
                 Line2D([], [], color="k", lw=1.0, label="Central, ours (no bus)"),
                 Line2D([], [], color="k", lw=1.0, ls=":", label="Central, paper")]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    # two rows: one row of ten entries is wider than the figure and was clipped at both ends
+    fig.legend(handles=handles, loc="lower center", ncol=-(-len(handles) // 2), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
 def plot_learning_curves(curves: dict[str, list[tuple[int, float]]], paper: dict,
-                         path: pathlib.Path) -> pathlib.Path | None:
-    """Official S while training at 25 % against PPO interactions; the paper's final S as levels."""
-    if not curves:
-        return None
+                         path: pathlib.Path) -> pathlib.Path:
+    """The trainer's in-training eval_S at 25 % against PPO interactions; the paper's final S as levels."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.6))
     seen: dict[str, int] = {}
@@ -90,8 +90,10 @@ def plot_learning_curves(curves: dict[str, list[tuple[int, float]]], paper: dict
             ax.axhline(float(ref["S_mean"]), color=_color(method), lw=0.8, ls=":",
                        label=f"paper {PAPER_METHOD[method]} 25 %, after 206M")
     ax.set_xlabel("PPO interactions (millions; after the warm start)")
-    ax.set_ylabel("official S, validation resets (eval_S)")
-    ax.set_title("learning curves at 25 % (sweep/curves)", fontsize=10)
+    # what runner.py scores eval_S on: the TrainConfig defaults, which scripts/train does not change
+    ax.set_ylabel("eval_S (in training, official mode)")
+    ax.set_title(f"learning curves at 25 % (sweep/curves)\ny: the trainer's eval_S, official commands, noise on, "
+                 f"{TrainConfig.eval_resets} validation resets of seed {TrainConfig.eval_seed}", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -100,10 +102,8 @@ def plot_learning_curves(curves: dict[str, list[tuple[int, float]]], paper: dict
 
 
 def plot_send_rates(rates: dict[str, dict[str, tuple[list[float], list[float]]]], budgets: dict[str, str],
-                    path: pathlib.Path) -> pathlib.Path | None:
+                    path: pathlib.Path) -> pathlib.Path:
     """Per-limb send rate up and down (both modes, scripted hatched), one panel per policy; line = budget."""
-    if not rates:
-        return None
     plt = _pyplot()
     cols = min(3, len(rates))
     rows = -(-len(rates) // cols)
