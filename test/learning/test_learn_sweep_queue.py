@@ -26,19 +26,25 @@ def test_an_entrys_flags_follow_the_recipe(tmp_path):
     assert variant[variant.index("--lr") + 2:variant.index("--out")] == ["--router-age", "--x"]
 
 
-def test_the_remedy_entries_sit_after_periodic_b025_flycns_first_and_keep_the_table_order():
+def test_after_the_remedies_every_learned_entry_has_age_routers_and_periodic_is_calibrated_on_that_asym():
     sweep = _sweep()
     recipe, entries = sweep.read_queue(REPO / "sweep" / "table1.txt")
     names = [e["name"] for e in entries]
-    at = names.index("periodic_b025")
-    assert names[at + 1:at + 6] == ["flycns_b025_age", "flycns_b025_ed", "asym_b025_age", "asym_b025_ed", "flycns_b050"]
-    assert [n for n in names if not n.endswith(("_age", "_ed"))][:4] == ["flycns_b025", "asym_b025", "periodic_b025",
-                                                                         "flycns_b050"]
-    for name, method in (("flycns_b025_age", "flycns"), ("asym_b025_age", "asym")):
-        entry = entries[names.index(name)]
-        assert (entry["method"], entry["budget"], entry["seed"]) == (method, 0.25, 0)
-        cmd = sweep.command(entry, recipe)
+    assert names[:6] == ["flycns_b025", "asym_b025", "periodic_b025", "flycns_b025_age", "flycns_b025_ed",
+                         "asym_b025_age"]
+    assert names[-1] == "asym_b025_ed"  # the like-for-like of the remedy that lost on validation: last
+    cells = {}
+    for e in entries[5:-1]:
+        cells.setdefault((e["budget"], e["seed"]), {})[e["method"]] = e
+        if e["method"] == "periodic":
+            continue
+        assert e["name"].startswith(f"{e['method']}_") and "_age" in e["name"]
+        cmd = sweep.command(e, recipe)
         assert cmd[cmd.index("--out") - 1] == "--router-age" and cmd[7:7 + len(recipe)] == recipe
+    assert sorted(cells) == [(0.1, 0), (0.25, 0), (0.25, 1), (0.25, 2), (0.5, 0), (0.75, 0)]
+    for (budget, seed), cell in cells.items():  # PERIODIC on the ASYM of its cell; FlyCNS at 25 % seed 0 came before
+        assert cell["periodic"]["rates_from"] == cell["asym"]["name"]
+        assert set(cell) == ({"asym", "periodic"} if (budget, seed) == (0.25, 0) else {"flycns", "asym", "periodic"})
 
 
 def _train_parser():
@@ -92,3 +98,12 @@ def test_a_periodic_entrys_rates_trace_to_the_asym_validation_evaluation_they_ca
     gates = json.loads((REPO / "policies" / "periodic_b025" / "manifest.json").read_text())["gates"]
     assert (src["rate_up"], src["rate_down"]) == (gates["rate_up"], gates["rate_down"])
     assert src["evaluation"] == "validation" and src["mode"] == "official" and src["settings"]["seed"] == 100
+    assert src["source_variant"] == ""  # the base recipe's ASYM: periodic_b025 sits in the base rows
+
+
+def test_a_periodic_calibrated_on_a_remedy_asym_sits_with_that_remedys_rows():
+    from flycns_learning.report import variant_of
+
+    assert variant_of(dict(method="periodic", gates=dict(mode="periodic", rates_from=dict(source_variant="")))) == ""
+    calibrated = dict(method="periodic", gates=dict(mode="periodic", rates_from=dict(source_variant="age routers")))
+    assert variant_of(calibrated) == "rates of ASYM + age routers"

@@ -108,8 +108,14 @@ def budget_label(method: str, budget: float | None) -> str:
 
 
 def variant_of(manifest: dict) -> str:
-    """The remedies a policy was trained with, joined by " + "; "" for the base recipe."""
-    return " + ".join(name for name, has in REMEDIES.items() if has(manifest))
+    """The remedies a policy was trained with, joined by " + "; "" for the base recipe. A PERIODIC
+    policy has no routers, but its rates come from a trained ASYM: calibrated on an ASYM with a
+    remedy, it belongs with that remedy's rows."""
+    names = [name for name, has in REMEDIES.items() if has(manifest)]
+    source = manifest.get("gates", {}).get("rates_from", {}).get("source_variant")
+    if source:
+        names.append(f"rates of ASYM + {source}")
+    return " + ".join(names)
 
 
 def method_label(method: str, variant: str) -> str:
