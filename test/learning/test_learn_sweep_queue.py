@@ -1,9 +1,12 @@
-"""scripts/sweep's queue: an entry's extra scripts/train flags, and the Table I queue's order."""
+"""scripts/sweep: an entry's extra scripts/train flags, the Table I queue's order, what a finished
+entry's manifest records, and a sweep stopped during an entry's suite."""
 import importlib.machinery
-import json
 import importlib.util
+import json
 import pathlib
 import sys
+
+import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
@@ -107,3 +110,53 @@ def test_a_periodic_calibrated_on_a_remedy_asym_sits_with_that_remedys_rows():
     assert variant_of(dict(method="periodic", gates=dict(mode="periodic", rates_from=dict(source_variant="")))) == ""
     calibrated = dict(method="periodic", gates=dict(mode="periodic", rates_from=dict(source_variant="age routers")))
     assert variant_of(calibrated) == "rates of ASYM + age routers"
+
+
+def _sweep_in(tmp_path, monkeypatch):
+    sweep = _sweep()
+    for attr, sub in (("ROOT", ""), ("RUNS", "runs/sweep"), ("PARKED", "sweep/parked"), ("DONE", "sweep/done"),
+                      ("CURVES", "sweep/curves"), ("EXPORTED", "sweep/exported")):
+        monkeypatch.setattr(sweep, attr, tmp_path / sub)
+    (tmp_path / "policies").mkdir()
+    run = tmp_path / "runs" / "sweep" / "x"
+    run.mkdir(parents=True)
+    (run / "checkpoint.pt").write_text("trained")
+    (run / "progress.csv").write_text("iteration,env_steps\n1,48\n")
+    return sweep
+
+
+def test_a_sweep_stopped_during_the_suite_resumes_the_suite_not_the_training_or_the_export(tmp_path, monkeypatch):
+    from flycns_learning import default_policy, evaluator
+
+    sweep = _sweep_in(tmp_path, monkeypatch)
+    exports, suites = [], []
+
+    def export(cmd, **_):
+        exports.append(cmd)
+        folder = pathlib.Path(cmd[2])
+        folder.mkdir()
+        (folder / "manifest.json").write_text(json.dumps(dict(method="flycns", gates=dict(mode="stochastic"))))
+
+    def stopped_suite(policy_dir):
+        suites.append(policy_dir)
+        raise KeyboardInterrupt  # the session ends mid-suite
+
+    monkeypatch.setattr(sweep.subprocess, "run", export)
+    monkeypatch.setattr(evaluator, "evaluate_suite", stopped_suite)
+    monkeypatch.setattr(default_policy, "choose", lambda *a, **k: None)
+    entry, cmd = dict(name="x", method="flycns"), ["scripts/train", "--out", str(tmp_path / "runs/sweep/x")]
+    with pytest.raises(KeyboardInterrupt):
+        sweep.finish(entry, cmd)
+    assert len(exports) == 1 and sweep.exported_marker("x").exists() and not sweep.is_done("x")
+
+    queue = tmp_path / "queue.txt"
+    queue.write_text("recipe: --steps 10\nx flycns 0.25 0\n")
+    trained = []
+    monkeypatch.setattr(sweep, "run_forwarding_signals", lambda c: trained.append(c) or 0)
+    monkeypatch.setattr(evaluator, "evaluate_suite", lambda policy_dir: suites.append(policy_dir))
+    monkeypatch.setattr(sys, "argv", ["sweep", str(queue)])
+    sweep.main()
+    assert trained == [] and len(exports) == 1  # neither trained nor exported again
+    assert len(suites) == 2 and sweep.is_done("x") and not sweep.exported_marker("x").exists()
+    assert not (tmp_path / "policies" / "archive").exists()  # the export was kept, not archived as an old run
+    assert json.loads((tmp_path / "policies" / "x" / "manifest.json").read_text())["commands"]["train"]
