@@ -65,7 +65,7 @@ def _complete(settings: dict) -> dict:
 
 
 def _fake_condition(calls: list):
-    def run(policy_dir, name):
+    def run(policy_dir, name, map_units=map):
         calls.append(name)
         cond = CONDITIONS[name]
         scores = {str(s): _complete(dict(seed=s)) for s in cond.seeds}
@@ -99,7 +99,7 @@ def test_an_interrupted_suite_keeps_the_conditions_it_finished(tmp_path, monkeyp
     calls = []
     fake = _fake_condition(calls)
 
-    def fails_on_the_second(policy_dir, name):
+    def fails_on_the_second(policy_dir, name, map_units=map):
         if calls:
             raise KeyboardInterrupt
         return fake(policy_dir, name)
@@ -151,3 +151,14 @@ def test_deterministic_gates_are_evaluated_only_for_learned_gates_and_send_iff_p
     coin = evaluate_policy(gated, num_resets=2, steps=6, seed=5)
     rates = lambda scores: scores["official"]["send_rate_up"] + scores["official"]["send_rate_down"]  # noqa: E731
     assert rates(run) == rates(by_hand) != rates(coin)
+
+
+def test_a_suite_run_in_two_processes_stores_the_same_numbers_as_in_one(tmp_path, monkeypatch):
+    small = Condition(seeds=(5, 6), resets=2, steps=30)
+    monkeypatch.setitem(CONDITIONS, "held_out", small)
+    one, two = _export(tmp_path / "one", "flycns"), _export(tmp_path / "two", "flycns")
+    evaluate_suite(one, ["held_out"])
+    evaluate_suite(two, ["held_out"], workers=2)
+    stored = [policy_io.read_manifest(folder)["evaluation"]["held_out"] for folder in (one, two)]
+    assert stored[0] == stored[1] and set(stored[0]) == {"5", "6"}
+    assert list(stored[1]["5"]) == ["settings", "official", "scripted"]

@@ -137,7 +137,7 @@ def test_a_sweep_stopped_during_the_suite_resumes_the_suite_not_the_training_or_
         folder.mkdir()
         (folder / "manifest.json").write_text(json.dumps(dict(method="flycns", gates=dict(mode="stochastic"))))
 
-    def stopped_suite(policy_dir):
+    def stopped_suite(policy_dir, workers=1):
         suites.append(policy_dir)
         raise KeyboardInterrupt  # the session ends mid-suite
 
@@ -153,7 +153,7 @@ def test_a_sweep_stopped_during_the_suite_resumes_the_suite_not_the_training_or_
     queue.write_text("recipe: --steps 10\nx flycns 0.25 0\n")
     trained = []
     monkeypatch.setattr(sweep, "run_forwarding_signals", lambda c: trained.append(c) or 0)
-    monkeypatch.setattr(evaluator, "evaluate_suite", lambda policy_dir: suites.append(policy_dir))
+    monkeypatch.setattr(evaluator, "evaluate_suite", lambda policy_dir, workers=1: suites.append(policy_dir))
     monkeypatch.setattr(sys, "argv", ["sweep", str(queue)])
     sweep.main()
     assert trained == [] and len(exports) == 1  # neither trained nor exported again

@@ -13,11 +13,14 @@ policies whose gates are learned: a schedule or FULL has no probability to thres
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import multiprocessing
 import pathlib
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -139,14 +142,24 @@ def condition_key(name: str) -> str:
     return key
 
 
-def evaluate_condition(policy_dir: str | pathlib.Path, name: str) -> dict:
-    """Scores of one condition, in the manifest's layout; each settings names the condition."""
+def _evaluate_unit(unit: tuple[str, Condition, int, str]) -> dict:
+    """One seed and mode of a condition (evaluate_policy); a unit depends on nothing but its
+    arguments, so units give the same numbers in any process and order."""
+    policy_dir, cond, seed, mode = unit
+    return evaluate_policy(policy_dir, (mode,), num_resets=cond.resets, steps=cond.steps, noise=cond.noise,
+                           seed=seed, gate_mode=cond.gate_mode, config=cond.config)
+
+
+def evaluate_condition(policy_dir: str | pathlib.Path, name: str, map_units: Callable = map) -> dict:
+    """Scores of one condition, in the manifest's layout; each settings names the condition.
+    map_units runs the (seed, mode) units: map here, or a process pool's map (evaluate_suite)."""
     cond = CONDITIONS[name]
+    units = [(str(policy_dir), cond, seed, mode) for seed in cond.seeds for mode in MODES]
+    results = dict(zip([(seed, mode) for _, _, seed, mode in units], map_units(_evaluate_unit, units)))
     runs = {}
     for seed in cond.seeds:
-        scores = evaluate_policy(policy_dir, MODES, num_resets=cond.resets, steps=cond.steps, noise=cond.noise,
-                                 seed=seed, gate_mode=cond.gate_mode, config=cond.config)
-        scores["settings"]["condition"] = name
+        scores = dict(settings={**results[seed, MODES[0]]["settings"], "condition": name})
+        scores.update({mode: results[seed, mode][mode] for mode in MODES})
         runs[str(seed)] = scores
     return runs if cond.per_seed else runs[str(cond.seeds[0])]
 
@@ -177,13 +190,24 @@ def pooled_summary(scores: dict, cond: Condition) -> dict:
 
 
 def evaluate_suite(policy_dir: str | pathlib.Path, conditions: Iterable[str] = tuple(CONDITIONS),
-                   force: bool = False, write: bool = True) -> dict[str, dict]:
+                   force: bool = False, write: bool = True, workers: int = 1) -> dict[str, dict]:
     """Evaluate the named conditions the manifest lacks (all of them with force).
 
     With write, each condition is stored in manifest.json as soon as it is done (a rename, see
     policy_io.write_manifest), so an interrupted suite keeps what it finished and resumes there.
-    Returns {condition: scores} of the conditions evaluated; logs one line per condition to stderr.
+    workers > 1 runs each condition's (seed, mode) units in that many processes: the controller is
+    one thread, so one process leaves the second core idle. Returns {condition: scores} of the
+    conditions evaluated; logs one line per condition to stderr.
     """
+    with contextlib.ExitStack() as stack:
+        map_units = map
+        if workers > 1:  # spawned, not forked: torch's thread pools do not survive a fork
+            map_units = stack.enter_context(
+                ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))).map
+        return _run_conditions(policy_dir, conditions, force, write, map_units)
+
+
+def _run_conditions(policy_dir, conditions: Iterable[str], force: bool, write: bool, map_units: Callable) -> dict:
     manifest = read_manifest(policy_dir)
     stored = manifest.get("evaluation", {})
     done = {}
@@ -196,7 +220,7 @@ def evaluate_suite(policy_dir: str | pathlib.Path, conditions: Iterable[str] = t
             print(f"[suite] {policy_dir} {name}: stored, skipped", file=sys.stderr, flush=True)
             continue
         start = time.monotonic()
-        done[name] = evaluate_condition(policy_dir, name)
+        done[name] = evaluate_condition(policy_dir, name, map_units)
         if write:
             add_scores(policy_dir, {name: done[name]})
         summary = "; ".join(f"{mode} S {p['S']:.3f} falls {p['falls']}/{p['resets']} bits {p['bits_up']:.0f}/"
