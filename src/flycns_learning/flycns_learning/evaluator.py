@@ -13,7 +13,6 @@ policies whose gates are learned: a schedule or FULL has no probability to thres
 """
 from __future__ import annotations
 
-import contextlib
 import math
 import multiprocessing
 import pathlib
@@ -199,12 +198,11 @@ def evaluate_suite(policy_dir: str | pathlib.Path, conditions: Iterable[str] = t
     one thread, so one process leaves the second core idle. Returns {condition: scores} of the
     conditions evaluated; logs one line per condition to stderr.
     """
-    with contextlib.ExitStack() as stack:
-        map_units = map
-        if workers > 1:  # spawned, not forked: torch's thread pools do not survive a fork
-            map_units = stack.enter_context(
-                ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))).map
-        return _run_conditions(policy_dir, conditions, force, write, map_units)
+    if workers <= 1:
+        return _run_conditions(policy_dir, conditions, force, write, map)
+    # spawned, not forked: torch's thread pools do not survive a fork
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return _run_conditions(policy_dir, conditions, force, write, pool.map)
 
 
 def _run_conditions(policy_dir, conditions: Iterable[str], force: bool, write: bool, map_units: Callable) -> dict:
