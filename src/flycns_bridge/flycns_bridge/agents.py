@@ -15,7 +15,8 @@ descending ones. Routers that see their channel's age (policies/README.md) are g
 lockstep they equal the receivers' cache ages, with no bit on the bus. Under a diffused gate
 (gating.CREDIT_MODES) each sender likewise keeps its channels' credits (gating.update_credit),
 reset per episode to gating.initial_credit; a packet the hard budget cap refused is not sent for
-the credit either.
+the credit either. A sender whose gate draws uniforms draws an episode's ahead (gating.EpisodeDraws):
+the same numbers as drawing them per step, without numpy's per-call cost on every decision.
 """
 from __future__ import annotations
 
@@ -48,6 +49,17 @@ def router_ages(module: Any, age: Any) -> tuple:
     """The extra arguments of a module whose router sees its own channel's age, `(age,)`, else `()`:
     artifacts exported before the option have no such attribute."""
     return (age,) if getattr(module, "router_sees_age", False) else ()
+
+
+def _episode_draws(draws, gate: GateSpec, episode: int, limbs: np.ndarray, direction: Direction):
+    """The sender's drawn-ahead gate uniforms (gating.EpisodeDraws) for this episode under `gate`:
+    `draws` when it still fits (the episode or the gate may have changed since), else new ones;
+    None for gates that draw none."""
+    if not gate.draws_uniforms:
+        return None
+    if draws is None or draws.episode != episode or draws.seed != gate.seed:
+        draws = gate.episode_draws(episode, limbs, direction)
+    return draws
 
 
 def _warm_up(call) -> None:
@@ -90,6 +102,7 @@ class LimbAgent:
         # decision, from which withhold() redoes the update with nothing sent
         self.up_credit = gating.initial_credit(self._limbs, Direction.ASCENDING) if self.gate.keeps_credit else None
         self._up_credit_entering, self._up_p = self.up_credit, None
+        self._up_draws = None  # gating.EpisodeDraws of this episode, made at its first decision
         self._h = None
 
     def ascend(self, limb_obs: np.ndarray, step: int) -> tuple[np.ndarray, bool, float]:
@@ -99,8 +112,9 @@ class LimbAgent:
             obs = torch.from_numpy(np.asarray(limb_obs, dtype=np.float32).reshape(1, -1))
             ages = router_ages(self.module, torch.from_numpy(self.up_age))
             self._h, msg, logit = self.module.ascend(obs, self._limb_id, *ages)
+        self._up_draws = _episode_draws(self._up_draws, self.gate, self.episode, self._limbs, Direction.ASCENDING)
         g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.ASCENDING,
-                                credit=self.up_credit)
+                                credit=self.up_credit, draws=self._up_draws)
         self._up_age_entering, self.up_age = self.up_age, message_cache.update_age(self.up_age, g)
         if self.up_credit is not None:
             self._up_credit_entering, self._up_p = self.up_credit, p
@@ -158,6 +172,7 @@ class CoordinatorAgent:
         self.down_credit = (gating.initial_credit(self._limbs, Direction.DESCENDING) if self.gate.keeps_credit
                             else None)
         self._down_credit_entering, self._down_p = self.down_credit, None
+        self._down_draws = None  # gating.EpisodeDraws of this episode, made at its first decision
 
     def receive_ascending(self, msgs: dict[int, np.ndarray]) -> None:
         """Update the four ascending caches with this step's packets, keyed by limb."""
@@ -177,8 +192,9 @@ class CoordinatorAgent:
                 obs, torch.from_numpy(self.up_cache), torch.from_numpy(self.up_age),
                 *router_ages(self.module, torch.from_numpy(self.down_age))
             )
+        self._down_draws = _episode_draws(self._down_draws, self.gate, self.episode, self._limbs, Direction.DESCENDING)
         g, p = self.gate.decide(logit.numpy(), self.episode, step, self._limbs, Direction.DESCENDING,
-                                credit=self.down_credit)
+                                credit=self.down_credit, draws=self._down_draws)
         self._down_age_entering, self._down_sent = self.down_age, g.copy()
         self.down_age = message_cache.update_age(self.down_age, self._down_sent[None])
         if self.down_credit is not None:

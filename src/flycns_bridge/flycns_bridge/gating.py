@@ -75,8 +75,10 @@ def deterministic_form(mode: GateMode | str) -> GateMode:
 def _sigmoid(x):
     if isinstance(x, np.ndarray) or np.isscalar(x):
         x = np.asarray(x, dtype=np.float64)
-        # numerically stable logistic for numpy
-        return np.where(x >= 0, 1.0 / (1.0 + np.exp(-np.abs(x))), np.exp(-np.abs(x)) / (1.0 + np.exp(-np.abs(x))))
+        # numerically stable logistic for numpy; exp(-|x|) is taken once (the same values as taking
+        # it per branch: a batch-1 gate call is dominated by numpy's per-call overhead)
+        e = np.exp(-np.abs(x))
+        return np.where(x >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
     return x.sigmoid()  # torch.Tensor
 
 
@@ -95,6 +97,37 @@ def gate_uniforms(seed: int, episode_ids, steps, direction: int, num_limbs: int 
     st = np.asarray(steps, dtype=np.int64).reshape(-1, 1)
     limbs = np.arange(num_limbs, dtype=np.int64).reshape(1, -1)
     return counter_rng.uniform(GATE_STREAM, int(seed), ep, st, limbs, int(direction))
+
+
+# Steps of gate uniforms an EpisodeDraws draws at once: one episode's worth (Go1EnvConfig.episode_length).
+DRAW_BLOCK = 1000
+
+
+class EpisodeDraws:
+    """The gate uniforms of one sender's channels in one episode, drawn ahead a block of steps at a time.
+
+    A sender decides one step at a time, and drawing its uniforms per step costs tens of microseconds
+    of numpy overhead for a handful of numbers (most of a batch-1 gate decision). counter_rng is an
+    elementwise integer hash of the coordinates, so a block's entry for a step is bitwise the draw a
+    per-step call gives (gate_uniforms' batch-layout independence); only when it is computed differs.
+    """
+
+    def __init__(self, seed: int, episode: int, limbs, direction: int, block: int = DRAW_BLOCK) -> None:
+        self.seed, self.episode, self.direction = int(seed), int(episode), int(direction)
+        self.limbs = np.asarray(limbs, dtype=np.int64).reshape(1, -1)
+        self.limb_list = self.limbs.ravel().tolist()  # for gate_decision's cheap check of the coordinates
+        self.block = int(block)
+        self._start, self._u = 0, None
+
+    def at(self, step: int) -> np.ndarray:
+        """u (1, L) of `step` for the limbs, as gate_decision would draw it."""
+        step = int(step)
+        if self._u is None or not self._start <= step < self._start + self.block:
+            self._start = step
+            steps = np.arange(step, step + self.block, dtype=np.int64).reshape(-1, 1)
+            self._u = counter_rng.uniform(GATE_STREAM, self.seed, np.array([[self.episode]], dtype=np.int64),
+                                          steps, self.limbs, self.direction)
+        return self._u[step - self._start:step - self._start + 1]
 
 
 def periodic_phase(limbs, direction: int) -> np.ndarray:
@@ -157,6 +190,7 @@ def gate_decision(
     rate: float = 1.0,
     limbs=None,
     credit=None,
+    draws: EpisodeDraws | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Send decisions g (bool, (B, L)) and the effective probability p_eff (float64, (B, L)).
 
@@ -165,6 +199,8 @@ def gate_decision(
     0..L-1) -- a single limb node passes its own index with L = 1.
     credit: (B, L) the channels' credits entering the step (CREDIT_MODES only; the caller advances
     it with update_credit(credit, p_eff, g)).
+    draws: this sender's EpisodeDraws (one episode, batch 1, these limbs and this direction), which hold
+    the same uniforms drawn ahead; without it they are drawn here.
     For FULL and PERIODIC, p_eff is reported as 1 and as the schedule's g respectively.
     """
     mode = GateMode(mode)
@@ -196,7 +232,14 @@ def gate_decision(
     else:
         p_send = p
     ep = np.asarray(episode_ids, dtype=np.int64).reshape(-1, 1)
-    u = counter_rng.uniform(GATE_STREAM, int(seed), ep, steps_a, limbs_a, int(direction))
+    if draws is None:
+        u = counter_rng.uniform(GATE_STREAM, int(seed), ep, steps_a, limbs_a, int(direction))
+    else:
+        # the drawn-ahead block must be of exactly these coordinates, or the draws would silently differ
+        if (ep.shape != (1, 1) or steps_a.shape != (1, 1) or (draws.seed, draws.episode, draws.direction)
+                != (int(seed), int(ep[0, 0]), int(direction)) or limbs_a.ravel().tolist() != draws.limb_list):
+            raise ValueError("draws are not this decision's (seed, episode, limbs, direction)")
+        u = draws.at(int(steps_a[0, 0]))
     return u < p_send, p
 
 
@@ -231,16 +274,28 @@ class GateSpec:
         return self.mode in CREDIT_MODES
 
     def decide_batch(self, logit: np.ndarray | None, episode_ids, steps, direction: int, limbs=None,
-                     credit=None) -> tuple[np.ndarray, np.ndarray]:
+                     credit=None, draws: EpisodeDraws | None = None) -> tuple[np.ndarray, np.ndarray]:
         """gate_decision for a batch: logit (B, L) or None, episode_ids and steps (B,), credit (B, L)."""
         return gate_decision(self.mode, logit, p_min=self.p_min, seed=self.seed, episode_ids=episode_ids, steps=steps,
-                             direction=int(direction), rate=self.rate, limbs=limbs, credit=credit)
+                             direction=int(direction), rate=self.rate, limbs=limbs, credit=credit, draws=draws)
+
+    @property
+    def draws_uniforms(self) -> bool:
+        """Whether its decisions use the counter-based uniforms (STOCHASTIC and DIFFUSED): only then is
+        an EpisodeDraws worth making. A mode missing here would only draw per step, never differently."""
+        return self.mode in (GateMode.STOCHASTIC, GateMode.DIFFUSED)
+
+    def episode_draws(self, episode: int, limbs, direction: Direction) -> EpisodeDraws | None:
+        """A sender's drawn-ahead uniforms for one episode (None for modes that draw none), for decide."""
+        return EpisodeDraws(self.seed, episode, limbs, int(direction)) if self.draws_uniforms else None
 
     def decide(self, logit: np.ndarray | None, episode: int, step: int, limbs: np.ndarray,
-               direction: Direction, credit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               direction: Direction, credit: np.ndarray | None = None,
+               draws: EpisodeDraws | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Send decisions and effective probabilities for `limbs` (1-D) at one step of one episode
-        (credit: the limbs' credits, 1-D, for CREDIT_MODES)."""
+        (credit: the limbs' credits, 1-D, for CREDIT_MODES; draws: episode_draws of this episode)."""
         g, p = self.decide_batch(None if logit is None else np.asarray(logit, dtype=np.float64).reshape(1, -1),
                                  np.array([episode]), np.array([step]), direction, limbs,
-                                 None if credit is None else np.asarray(credit, dtype=np.float64).reshape(1, -1))
+                                 None if credit is None else np.asarray(credit, dtype=np.float64).reshape(1, -1),
+                                 draws)
         return g.reshape(-1), p.reshape(-1)

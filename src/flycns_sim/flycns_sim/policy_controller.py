@@ -24,11 +24,11 @@ def sent_key(direction: str, limb: int) -> str:
     return f"sent_{direction}_{limb}"
 
 
-INFO_KEYS = ("bits_up", "bits_down", "mask_up", "mask_down",
-             *(sent_key(d, i) for d in DIRECTIONS for i in range(NUM_LIMBS)))
+SENT_KEYS = tuple(tuple(sent_key(d, i) for i in range(NUM_LIMBS)) for d in DIRECTIONS)  # [direction][limb]
+INFO_KEYS = ("bits_up", "bits_down", "mask_up", "mask_down", *(key for keys in SENT_KEYS for key in keys))
 
 
-def _mask(bits: np.ndarray) -> int:
+def _mask(bits) -> int:
     return int(sum(1 << i for i, b in enumerate(bits) if b))
 
 
@@ -83,11 +83,13 @@ class PolicyController:
             for i, limb in enumerate(limbs):
                 limb.receive_descending(msgs[i] if send_down[i] else None)
                 actions[r, i * JOINTS_PER_LIMB:(i + 1) * JOINTS_PER_LIMB] = limb.act()
-            up = np.array([i in sent_up for i in range(NUM_LIMBS)])
-            info["bits_up"][r] = BITS_PER_PACKET * up.sum()
-            info["bits_down"][r] = BITS_PER_PACKET * np.sum(send_down)
-            info["mask_up"][r], info["mask_down"][r] = _mask(up), _mask(send_down)
-            for d, sent in zip(DIRECTIONS, (up, send_down)):  # the same gate decisions as the bits
-                for i in range(NUM_LIMBS):
-                    info[sent_key(d, i)][r] = sent[i]
+            # plain lists of bools: this runs per reset and step, where numpy's per-call cost dominates
+            up = [i in sent_up for i in range(NUM_LIMBS)]
+            down = [bool(s) for s in send_down]
+            info["bits_up"][r] = BITS_PER_PACKET * sum(up)
+            info["bits_down"][r] = BITS_PER_PACKET * sum(down)
+            info["mask_up"][r], info["mask_down"][r] = _mask(up), _mask(down)
+            for keys, sent in zip(SENT_KEYS, (up, down)):  # the same gate decisions as the bits
+                for key, s in zip(keys, sent):
+                    info[key][r] = s
         return actions, info
