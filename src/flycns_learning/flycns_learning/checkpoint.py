@@ -24,8 +24,22 @@ def save_checkpoint(state: dict, path: str | pathlib.Path) -> pathlib.Path:
     return pathlib.Path(path)
 
 
+class CheckpointError(RuntimeError):
+    """A checkpoint file that is missing or cannot be read, with the reason."""
+
+
 def load_checkpoint(path: str | pathlib.Path) -> dict:
-    return torch.load(path, weights_only=False)
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        ck = torch.load(path, weights_only=False)
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        detail = str(exc).splitlines()[0] if str(exc) else "no detail"
+        raise CheckpointError(f"{path}: not a readable checkpoint ({exc.__class__.__name__}: {detail})") from exc
+    if not isinstance(ck, dict) or not {"config", "policy"} <= ck.keys():
+        raise CheckpointError(f"{path}: a torch file, but not a training checkpoint (no config and policy)")
+    return ck
 
 
 def slim_checkpoint(ck: dict | str | pathlib.Path, dst: str | pathlib.Path) -> None:

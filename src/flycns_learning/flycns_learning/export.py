@@ -66,7 +66,7 @@ def export_policy(policy: Policy, out_dir: str | pathlib.Path, manifest: dict,
         dims.update(H=policy.dims.h, HG=policy.dims.hg, router_sees_age=policy.dims.router_sees_age)
     full = dict(dims=dims, source_commit=source_commit(), torch_version=torch.__version__,
                 exported_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                artifacts=sorted(p.name for p in out.glob("*.pt")))
+                artifacts=sorted(scripted))  # what this export wrote, not whatever the folder held
     full.update(manifest)
     (out / "manifest.json").write_text(manifest_text(full))
     return out

@@ -65,8 +65,28 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
     )
 
 
-def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_checkpoint: bool = True) -> pathlib.Path:
+POLICY_FILES = ("manifest.json", "*.pt")  # what an export writes
+
+
+def clear_policy_folder(folder: str | pathlib.Path, replace: bool) -> None:
+    """Make room for an export: a folder already holding a policy is refused (its manifest keeps
+    evaluations a new export would drop) unless `replace`, which removes its manifest and artifacts
+    (a stale checkpoint.pt beside new artifacts would resume something else)."""
+    folder = pathlib.Path(folder)
+    old = sorted(p for pattern in POLICY_FILES for p in folder.glob(pattern))
+    if old and not replace:
+        raise FileExistsError(f"{folder} already holds a policy ({', '.join(p.name for p in old)}); "
+                              "export into a new folder, or replace it (scripts/export_policy --force)")
+    for p in old:
+        p.unlink()
+
+
+def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_checkpoint: bool = True,
+                      replace: bool = False) -> pathlib.Path:
+    """Export a checkpoint to out_dir (see clear_policy_folder for a folder that holds one already);
+    a checkpoint that cannot be read raises CheckpointError before the folder is touched."""
     policy, ck = policy_from_checkpoint(ck_path)
+    clear_policy_folder(out_dir, replace)
     man = manifest_from_checkpoint(ck, gate_mode)
     out = export_policy(policy, out_dir, man)
     if copy_checkpoint:

@@ -23,5 +23,5 @@ uint8 phase            # the BusSlot phase that was completed
 uint8 sent_mask        # packets this node sent in that phase (bit i = limb i)
 uint8 refused_mask     # sends refused by the hard budget cap in that phase
 uint32 rejected        # bad packets this node refused since its last ack (carried by its next ack)
-bool episode_over      # sim only: the episode ended at this step (fall or time limit)
+bool episode_over      # sim only: the episode reached its step limit (a fall does not end it: S weighs later steps 0)
 uint8[8] mac           # truncated HMAC-SHA256 of the rest of the message under the run's key (flycns_bridge.auth)

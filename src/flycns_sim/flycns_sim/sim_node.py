@@ -12,7 +12,6 @@ evaluator) go to `result_path` (JSON) and its per-step trace to `trace_path` (np
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 from flycns_msgs.msg import BusSlot, LimbCommand, SlotAck
@@ -30,6 +29,7 @@ from flycns_bridge.node_common import BusReporter, Wiring, param, spin, stamp
 from flycns_bridge.topics import ARCHITECTURES, BODY_TOPIC, SENSE_SLOT_TOPIC, SLOT_TOPIC, limb_topic
 from flycns_sim import viewer
 from flycns_sim.episode import EpisodeRecorder, episode_env
+from flycns_sim.latency import SenseActClock
 from flycns_sim.observation import split_observation
 
 COMMAND_SOURCES = ("official", "scripted", "cmd_vel")
@@ -75,12 +75,11 @@ class SimNode(Node):
         self.t = 0
         self.actions = np.zeros((NUM_LIMBS, JOINTS_PER_LIMB), np.float32)
         self.have = np.zeros(NUM_LIMBS, dtype=bool)
-        self.state_time = 0.0
         self.cmd_vel: np.ndarray | None = None
         self.recorder: EpisodeRecorder | None = None
         self.results: list[dict] = []
         self.traces: dict[str, np.ndarray] = {}
-        self.latency_ms: list[float] = []
+        self.latency = SenseActClock()
         self.misses = 0
         self.finished = False
         self.get_logger().info(f"sim ready: {self.source} commands, {self.steps} steps per episode, "
@@ -110,13 +109,15 @@ class SimNode(Node):
     def on_command(self, limb: int, msg: LimbCommand) -> None:
         if self.t >= self.steps:
             return  # the episode is over; a realtime straggler
+        if self.realtime and msg.episode == self.episode and msg.limb == limb and msg.step == self.t - 1:
+            self.latency.command_in(msg.step)  # late and unused, but the slow tail is what p99 is for
         if msg.episode != self.episode or msg.step != self.t or msg.limb != limb:
             self.wiring.log.warn("command", f"command for limb {msg.limb} episode {msg.episode} step {msg.step} "
                                             f"ignored (at limb {limb}, episode {self.episode}, step {self.t})")
             return
         self.actions[limb] = np.asarray(msg.action, np.float32)
         if not self.have[limb]:
-            self.latency_ms.append((time.perf_counter() - self.state_time) * 1e3)
+            self.latency.command_in(self.t)
         self.have[limb] = True
         if not self.realtime and self.have.all():
             self._advance()
@@ -146,13 +147,13 @@ class SimNode(Node):
             self.env.set_command(self.cmd_vel.reshape(1, 3))
         obs = self.recorder.observe(self.t)["state"]
         limb, glob = split_observation(obs[0])
+        self.latency.state_out(self.t)  # before publishing, so that counts in sense->act
         body = state_msgs.fill_body_state(self.pub_body.new(episode=self.episode, step=self.t), glob)
         stamp(self, body.header)
         for i in range(NUM_LIMBS):
             msg = state_msgs.fill_limb_state(self.pub_limb[i].new(episode=self.episode, step=self.t, limb=i), limb[i])
             msg.header.stamp = body.header.stamp
             self.pub_limb[i].publish(msg, stamped=False)
-        self.state_time = time.perf_counter()
         self.pub_body.publish(body, stamped=False)
         self.bus.ack(self.episode, self.t, BusSlot.PHASE_SENSE)
         self._publish_ground_truth()
@@ -177,14 +178,11 @@ class SimNode(Node):
         result = self.recorder.finish()
         result.update(episode=self.episode, command_source=self.source, steps=self.steps,
                       realtime=self.realtime, missed_commands=self.misses)
-        if self.latency_ms:
-            lat = np.asarray(self.latency_ms)
-            result.update(latency_ms_p50=float(np.percentile(lat, 50)), latency_ms_p99=float(np.percentile(lat, 99)),
-                          latency_ms_max=float(lat.max()))
+        result.update(self.latency.summary())
         self.results.append(result)
         for key, value in self.recorder.trace().items():
             self.traces[f"episode_{self.episode}/{key}"] = value
-        self.latency_ms, self.misses = [], 0
+        self.misses = 0
         self.get_logger().info(f"episode {self.episode} done: S {result['S']:.3f}, "
                                f"{'fell' if not result['completed'] else 'no fall'}")
         self._flush()

@@ -1,0 +1,54 @@
+"""scripts/export_policy never overwrites a policy folder unasked and refuses a bad checkpoint
+before touching anything."""
+import json
+import pathlib
+import shutil
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SHIPPED = ROOT / "policies" / "full"
+
+
+def _export(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "export_policy"), *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def _snapshot(folder: pathlib.Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_a_folder_holding_a_policy_is_refused_and_left_as_it_was(tmp_path):
+    folder = tmp_path / "full"
+    shutil.copytree(SHIPPED, folder)
+    before = _snapshot(folder)
+    res = _export(SHIPPED / "checkpoint.pt", folder)
+    assert res.returncode != 0 and "already holds a policy" in res.stderr and "--force" in res.stderr
+    assert _snapshot(folder) == before
+
+
+def test_force_replaces_the_folder_and_the_manifest_lists_only_what_was_written(tmp_path):
+    folder = tmp_path / "pol"
+    folder.mkdir()
+    (folder / "central.pt").write_bytes(b"a stale artifact of another method")
+    (folder / "checkpoint.pt").write_bytes(b"a stale checkpoint")
+    (folder / "notes.txt").write_text("not a policy file: kept")
+    res = _export(SHIPPED / "checkpoint.pt", folder, "--no-checkpoint", "--force")
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["artifacts"] == ["coordinator.pt", "limb.pt"]
+    assert sorted(p.name for p in folder.iterdir()) == ["coordinator.pt", "limb.pt", "manifest.json", "notes.txt"]
+
+
+def test_a_corrupt_checkpoint_is_named_and_the_folder_is_not_touched(tmp_path):
+    bad = tmp_path / "checkpoint.pt"
+    bad.write_bytes((SHIPPED / "checkpoint.pt").read_bytes()[:5000])  # a torn copy
+    folder = tmp_path / "pol"
+    shutil.copytree(SHIPPED, folder)
+    before = _snapshot(folder)
+    for args in ((bad, folder, "--force"), (tmp_path / "missing.pt", tmp_path / "new")):
+        res = _export(*args)
+        assert res.returncode != 0 and str(args[0]) in res.stderr and "Traceback" not in res.stderr
+    assert "not a readable checkpoint" in _export(bad, folder, "--force").stderr
+    assert _snapshot(folder) == before and not (tmp_path / "new").exists()
