@@ -48,3 +48,44 @@ def test_throttled_topics_get_a_flow_controller_named_by_the_ros_topic(tmp_path)
 def test_unthrottled_processes_keep_synchronous_publishing(tmp_path):
     assert qos.throttle_env({"/limb_2/ascending": "reliable"}, tmp_path / "p.xml") == {}
     assert not (tmp_path / "p.xml").exists()
+
+
+@pytest.mark.parametrize("text", ["/limb_2/ascendng=best_effort", "/limb_9/ascending=reliable"])
+def test_an_override_naming_no_topic_of_the_table_is_refused(text):
+    with pytest.raises(ValueError, match="no such topic"):
+        qos.parse_overrides(text)
+
+
+@pytest.mark.parametrize("topic", ["/bus/slot", "/bus/ack_ascend", "/bus/stats", "/odom", "/cmd_vel"])
+def test_an_override_on_a_topic_that_keeps_its_own_qos_is_refused(topic):
+    with pytest.raises(ValueError, match="keeps its own QoS"):
+        qos.parse_overrides(f"{topic}=best_effort")
+
+
+def test_overrides_on_data_topics_are_taken():
+    assert qos.parse_overrides("/limb_1/command=best_effort") == {"/limb_1/command": "best_effort"}
+
+
+def test_a_throttled_default_covers_only_the_packet_topics_the_node_writes():
+    assert qos.written_profiles("limb_2", "throttled_40000", {}) == {"/limb_2/ascending": "throttled_40000"}
+    assert set(qos.written_profiles("coordinator", "throttled_40000", {})) == {
+        f"/limb_{i}/descending" for i in range(4)}
+    assert qos.written_profiles("sim", "throttled_40000", {}) == {}
+    assert qos.written_profiles("limb_2", "reliable", {"/limb_2/command": "throttled_20000",
+                                                       "/limb_1/ascending": "throttled_20000"}) == {
+        "/limb_2/command": "throttled_20000"}
+
+
+def test_a_throttle_is_in_force_only_where_the_environment_names_its_flow_controller(tmp_path):
+    wanted = {"/limb_2/ascending": "throttled_16000"}
+    assert qos.throttle_problem({"/limb_2/ascending": "reliable"}, {}) is None
+    assert qos.throttle_problem(wanted, qos.throttle_env(wanted, tmp_path / "mine.xml")) is None
+    problem = qos.throttle_problem(wanted, {})
+    assert "/limb_2/ascending=throttled_16000" in problem and "(unset)" in problem
+    other_rate = qos.throttle_env({"/limb_2/ascending": "throttled_20000"}, tmp_path / "other.xml")
+    assert qos.throttle_problem(wanted, other_rate) is not None
+    synchronous = {**qos.throttle_env(wanted, tmp_path / "sync.xml"), qos.MODE_ENV: "SYNCHRONOUS"}
+    assert qos.throttle_problem(wanted, synchronous) is not None
+    (tmp_path / "broken.xml").write_text("<profiles")
+    assert qos.throttle_problem(wanted, {qos.PROFILES_ENV: str(tmp_path / "broken.xml"),
+                                         qos.MODE_ENV: "ASYNCHRONOUS"}) is not None

@@ -250,7 +250,7 @@ class BusNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin(BusNode, args)
+    return spin(BusNode, args, "bus")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ import gc
 import heapq
 import importlib
 import itertools
+import os
+import pathlib
 import sys
+import tempfile
 import threading
 import time
 from typing import Any, Callable
@@ -19,7 +22,7 @@ import rclpy
 from flycns_msgs.msg import BusSlot
 from rclpy.node import Node
 
-from . import auth, topics, wire
+from . import auth, ros_args, topics, wire
 from . import qos as qos_names
 from .link_faults import LinkFault, parse_link_faults
 from .topics import ACK_TOPIC, Kind, ack_topic
@@ -207,6 +210,11 @@ class Wiring:
             node, "recorder", "none", "a recorder reads: none | bus (the bus topics) | all (every topic)")
         topics.recorded(self.recorder)  # a bad scope raises here, naming the accepted ones
         self.choose = QosChooser(node)
+        # A throttle given without its Fast DDS profile would silently be plain reliable QoS.
+        problem = qos_names.throttle_problem(
+            qos_names.written_profiles(name, self.choose.default, self.choose.overrides), os.environ)
+        if problem:
+            raise ValueError(problem)
         self.log = Throttled(node)
         self.faults = parse_link_faults(param(node, "link_faults", "", "packet loss/delay in this node's sends, "
                                               "e.g. *=loss:0.1;delay_ms:5 (flycns_bridge.link_faults)"))
@@ -366,15 +374,46 @@ def when_ready(node: Node, ready: Callable[[], bool], callback: Callable[[], Non
 FINISH_POLL_S = 0.05
 
 
-def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def command_line_parameters(args: list[str] | None = None) -> dict[str, Any]:
+    """The parameters this process's command line (`args`, else sys.argv) gives every node."""
+    return ros_args.cli_parameters(sys.argv if args is None else args)
+
+
+def prepare_throttle(graph_name: str, args: list[str] | None = None) -> pathlib.Path | None:
+    """Write the Fast DDS profile file of the throttled topics node `graph_name` (its name in the
+    topic table) is given on the command line, and point this process at it; the file, if any.
+
+    Fast DDS reads the file when the process creates its participant, i.e. its first node, so
+    this must run before that. A file already named in the environment (scripts/start_graph
+    writes one per node) is left as it is; the node checks either against its parameters."""
+    if qos_names.PROFILES_ENV in os.environ:
+        return None
+    cli = command_line_parameters(args)
+    try:
+        profiles = qos_names.written_profiles(graph_name, str(cli.get("qos", qos_names.DEFAULT_PROFILE)),
+                                              qos_names.parse_overrides(str(cli.get("qos_overrides", ""))))
+    except ValueError:
+        return None  # the node refuses the value, naming its parameter, once it declares it
+    if not any(qos_names.parse_profile(p).bytes_per_second for p in profiles.values()):
+        return None  # an unthrottled process keeps synchronous publishing
+    fd, name = tempfile.mkstemp(prefix=f"flycns_fastdds_{graph_name}_", suffix=".xml")
+    os.close(fd)
+    os.environ.update(qos_names.throttle_env(profiles, name))
+    return pathlib.Path(name)
+
+
+def spin(node_factory: Callable[[], Node], args: list[str] | None = None, graph_name: str | None = None) -> int:
     """Run a node with the events executor until it asks to stop or is interrupted.
 
-    A node that cannot start (bad parameter, missing policy) raises from its constructor:
-    the message is printed and the process exits with status 2, without a traceback.
+    `graph_name`, the node's name in the topic table, lets a throttled `qos` given on the command
+    line take effect (prepare_throttle). A node that cannot start (bad parameter, missing policy)
+    raises from its constructor: the message is printed and the process exits with status 2,
+    without a traceback.
     """
     # A crash in a C extension (rclpy's executor, MuJoCo, torch) then leaves every thread's Python
     # stack in the node's log, which the launcher quotes when it reports the node's death.
     faulthandler.enable()
+    profiles_file = prepare_throttle(graph_name, args) if graph_name else None
     rclpy.init(args=args)
     node = None
     try:
@@ -416,3 +455,5 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None) -> int
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        if profiles_file is not None:
+            profiles_file.unlink(missing_ok=True)

@@ -6,17 +6,27 @@ Profile names, selectable per node (parameter `qos`) or per topic (`qos_override
   throttled_<BPS>     reliable, published through a Fast DDS flow controller that lets at most
                       BPS bytes per second onto the wire (e.g. throttled_20000)
 
+`qos` sets the bus topics (the packet topics; a node also uses it for the data topics it wires);
+`qos_overrides` sets any packet or data topic of the topic table. Slots, acks and statistics are
+always reliable, and the viewer topics keep their own QoS, so overriding them is refused.
+
 A throttle is not expressible in rclpy QoS: Fast DDS reads it from an XML profile file named by
-FASTRTPS_DEFAULT_PROFILES_FILE, and its writers must publish asynchronously. `throttle_env`
-writes that file for the throttled topics of one process and returns the environment to start
-that process with (see docs/toolchain.md: the profile name is the ROS topic name).
+FASTRTPS_DEFAULT_PROFILES_FILE when the process creates its DDS participant, and its writers
+must publish asynchronously. `throttle_env` writes that file for the throttled topics of one
+process and returns the environment to start that process with (see docs/toolchain.md: the
+profile name is the ROS topic name); `throttle_problem` tells a node whose environment lacks
+the throttles it was given.
 """
 from __future__ import annotations
 
 import pathlib
 import re
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Mapping
 from xml.sax.saxutils import escape
+
+from .topics import BY_NAME, PACKET_TOPICS, Kind, written_by
 
 DEFAULT_PROFILE = "reliable"
 # A period short enough that a 20 ms control step sees a smooth rate, long enough that one
@@ -26,6 +36,10 @@ DEFAULT_PROFILE = "reliable"
 THROTTLE_PERIOD_MS = 100
 MIN_BYTES_PER_PERIOD = 1000
 _THROTTLED = re.compile(r"^throttled_(\d+)$")
+OVERRIDABLE = (Kind.PACKET, Kind.DATA)  # the kinds a node wires with the profile it is given
+PROFILES_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2.x ignores FASTDDS_DEFAULT_PROFILES_FILE
+MODE_ENV = "RMW_FASTRTPS_PUBLICATION_MODE"
+_NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 
 @dataclass(frozen=True)
@@ -77,15 +91,73 @@ def qos_profile(name: str):
 
 
 def parse_overrides(text: str) -> dict[str, str]:
-    """Per-topic profiles from "topic=profile,topic=profile" (each profile checked)."""
+    """Per-topic profiles from "topic=profile,topic=profile"; ValueError for a malformed item, an
+    unknown profile, or a topic the table does not have or that takes no override."""
     out: dict[str, str] = {}
     for item in filter(None, (part.strip() for part in text.split(","))):
         topic, sep, profile = item.partition("=")
         if not sep or not topic.startswith("/"):
             raise ValueError(f"QoS override {item!r} is not '/topic=profile'")
+        _check_overridable(topic)
         parse_profile(profile)
         out[topic] = profile
     return out
+
+
+def _check_overridable(topic: str) -> None:
+    # An override that names no wired topic would be accepted and silently do nothing.
+    entry = BY_NAME.get(topic)
+    if entry is None:
+        raise ValueError(f"QoS override for {topic}: no such topic in the topic table (flycns_bridge.topics)")
+    if entry.kind not in OVERRIDABLE:
+        kinds = " and ".join(k.value for k in OVERRIDABLE)
+        raise ValueError(f"QoS override for {topic}: a {entry.kind.value} topic keeps its own QoS; "
+                         f"only {kinds} topics take an override")
+
+
+def written_profiles(node: str, default: str, overrides: Mapping[str, str]) -> dict[str, str]:
+    """The profile of each topic node `node` (a topic-table name) writes that `qos` (`default`, on
+    the packet topics) or `qos_overrides` sets: what its Fast DDS profile file must carry."""
+    profiles = dict(overrides)
+    if parse_profile(default).bytes_per_second:
+        for topic in PACKET_TOPICS:
+            profiles.setdefault(topic, default)
+    written = written_by(node)
+    return {t: p for t, p in profiles.items() if t in written and BY_NAME[t].kind in OVERRIDABLE}
+
+
+def provided_throttles(xml_path: str | pathlib.Path) -> dict[str, tuple[int, int]]:
+    """(bytes per period, period ms) of each writer profile's flow controller in a Fast DDS file."""
+    root = ET.parse(xml_path).getroot()
+    controllers = {
+        c.findtext("f:name", namespaces=_NS): (int(c.findtext("f:max_bytes_per_period", "0", _NS)),
+                                               int(c.findtext("f:period_ms", "0", _NS)))
+        for c in root.iterfind(".//f:flow_controller_descriptor", _NS)}
+    return {w.get("profile_name"): controllers.get(w.findtext(".//f:flow_controller_name", namespaces=_NS))
+            for w in root.iterfind("f:data_writer", _NS)}
+
+
+def throttle_problem(profiles: Mapping[str, str], env: Mapping[str, str]) -> str | None:
+    """Why the throttled ones of `profiles` are not in force in a process started with `env`
+    (None when they are, or none is throttled)."""
+    throttled = {t: parse_profile(p) for t, p in profiles.items() if parse_profile(p).bytes_per_second}
+    if not throttled:
+        return None
+    path = env.get(PROFILES_ENV, "")
+    try:
+        provided = provided_throttles(path) if path and env.get(MODE_ENV) == "ASYNCHRONOUS" else {}
+    except (OSError, ET.ParseError, ValueError):
+        provided = {}
+    missing = sorted(t for t, spec in throttled.items() if provided.get(t) != (spec.bytes_per_period,
+                                                                                THROTTLE_PERIOD_MS))
+    if not missing:
+        return None
+    asked = ", ".join(f"{t}={throttled[t].name}" for t in missing)
+    return (f"QoS {asked} needs its Fast DDS flow controller set up before the node starts, and "
+            f"{PROFILES_ENV}={path or '(unset)'} with {MODE_ENV}={env.get(MODE_ENV, '(unset)')} does not "
+            f"provide it: give qos/qos_overrides on the command line (--ros-args -p qos:=...) or in a "
+            f"--params-file under /**, where the node finds them before it starts, with {PROFILES_ENV} "
+            f"unset; or start the graph with scripts/start_graph")
 
 
 def fastdds_xml(throttled_topics: dict[str, str]) -> str:
@@ -137,7 +209,4 @@ def throttle_env(throttled_topics: dict[str, str], xml_path: str | pathlib.Path)
         return {}
     path = pathlib.Path(xml_path)
     path.write_text(fastdds_xml(throttled))
-    return {
-        "FASTRTPS_DEFAULT_PROFILES_FILE": str(path),
-        "RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS",
-    }
+    return {PROFILES_ENV: str(path), MODE_ENV: "ASYNCHRONOUS"}

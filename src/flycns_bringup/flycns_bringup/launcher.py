@@ -27,7 +27,6 @@ from flycns_bridge.files import atomic_write
 from flycns_bridge.link_faults import parse_link_faults
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
 from flycns_bridge.policy import load_policy
-from flycns_bridge.topics import CONTROL_TOPICS, PACKET_TOPICS, written_by
 
 # package, executable: what `ros2 run` would start.
 EXECUTABLES = {
@@ -172,21 +171,22 @@ def node_specs(cfg: GraphConfig) -> list[tuple[str, str, dict[str, object]]]:
 
 
 def _process_env(cfg: GraphConfig, name: str, params: dict[str, object]) -> dict[str, str]:
-    """The environment of one node: a node writing throttled topics gets its Fast DDS profile file.
-
-    `qos` throttles the bus topics (ascending, descending); `qos_overrides` any topic.
-    """
+    """The environment of one node: the run's key, and a node writing throttled topics gets its
+    Fast DDS profile file (`qos` throttles the packet topics; `qos_overrides` any packet or data
+    topic)."""
     env = {k: v for k, v in os.environ.items() if k not in (auth.KEY_ENV, auth.KEY_FILE_ENV)}
     if cfg.key is not None:
         env[auth.KEY_ENV] = cfg.key.hex()  # the environment, never a parameter or a topic
-    profiles = dict(qos_names.parse_overrides(str(params.get("qos_overrides", ""))))
-    if qos_names.parse_profile(cfg.qos).bytes_per_second:
-        for topic in PACKET_TOPICS:
-            profiles.setdefault(topic, cfg.qos)
-    written = written_by(name) - CONTROL_TOPICS  # slots and acks are never throttled
-    mine = {t: p for t, p in profiles.items() if t in written}
-    env.update(qos_names.throttle_env(mine, cfg.out / f"fastdds_{name}.xml"))
+    env.update(throttle_env(cfg, name, params))
     return env
+
+
+def throttle_env(cfg: GraphConfig, name: str, params: dict[str, object]) -> dict[str, str]:
+    """What node `name` needs in its environment for the topics it writes throttled: its Fast DDS
+    profile file, written into OUT (slots, acks and statistics are never throttled)."""
+    profiles = qos_names.written_profiles(name, str(params.get("qos", cfg.qos)),
+                                          qos_names.parse_overrides(str(params.get("qos_overrides", ""))))
+    return qos_names.throttle_env(profiles, cfg.out / f"fastdds_{name}.xml")
 
 
 def start(cfg: GraphConfig) -> list[Proc]:

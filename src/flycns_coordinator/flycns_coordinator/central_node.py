@@ -71,7 +71,7 @@ class CentralNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin(CentralNode, args)
+    return spin(CentralNode, args, "central")
 
 
 if __name__ == "__main__":

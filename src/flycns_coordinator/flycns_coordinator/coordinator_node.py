@@ -118,7 +118,7 @@ class CoordinatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin(CoordinatorNode, args)
+    return spin(CoordinatorNode, args, "coordinator")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,10 @@ does not) -> act as soon as this step's descending packet is in hand, or the coo
 (/bus/ack_descend) says none was sent, or else (realtime) when the bus closes the descending
 slot at its deadline (/bus/slot_act) -> /limb_i/command.
 The step logic is flycns_bridge.agents.LimbAgent; this file is wiring.
+
+A node's name is its identity on the bus (the topic table names limb N's writer `limb_N`), so
+the node names itself after its `limb` parameter: `ros2 run flycns_limb limb_node --ros-args -p
+limb:=2` is node `limb_2`. A `__node` remap still renames it.
 """
 from __future__ import annotations
 
@@ -17,18 +21,33 @@ from flycns_bridge import auth, codec, state_msgs, wire
 from flycns_bridge.admission import ChannelAdmission, receiver_window
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
-from flycns_bridge.node_common import BusReporter, Wiring, param, spin
+from flycns_bridge.node_common import BusReporter, Wiring, command_line_parameters, param, spin
 from flycns_bridge.policy import load_policy
 from flycns_bridge.reports import ReportBook
 from flycns_bridge.topics import ACT_SLOT_TOPIC, DESCEND_ACK_TOPIC, SLOT_TOPIC, limb_topic
 
 
+def node_name(cli: dict) -> str:
+    """limb_<N> for the command line's `limb` (default 0), the name the topic table gives limb N;
+    plain "limb" for a value that is no limb index, which the node then refuses by name."""
+    value = cli.get("limb", 0)
+    try:
+        limb = -1 if isinstance(value, bool) else int(value)
+    except (TypeError, ValueError):
+        limb = -1
+    return f"limb_{limb}" if 0 <= limb < NUM_LIMBS else "limb"
+
+
 class LimbNode(Node):
-    def __init__(self) -> None:
-        super().__init__("limb")
+    def __init__(self, name: str = "limb_0") -> None:
+        super().__init__(name)
         self.limb = int(param(self, "limb", 0, "limb index 0..3 = FR, FL, RR, RL"))
         if not 0 <= self.limb < NUM_LIMBS:
             raise ValueError(f"parameter limb={self.limb} outside 0..{NUM_LIMBS - 1}")
+        if self.get_name() != f"limb_{self.limb}":  # e.g. a remap, or limb set in a node's own section
+            self.get_logger().warning(
+                f"node {self.get_name()!r} is limb {self.limb}: the topic table names it limb_{self.limb}, so "
+                f"the bus counts its packets as from a publisher not of this graph (-r __node:=limb_{self.limb})")
         policy = load_policy(param(self, "policy_dir", "", "exported policy folder"))
         cap = float(param(self, "hard_cap_bits_per_step", 0.0,
                           "total bus budget enforced as a hard cap, bits/step (0 = off)"))
@@ -124,7 +143,8 @@ class LimbNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin(LimbNode, args)
+    name = node_name(command_line_parameters(args))
+    return spin(lambda: LimbNode(name), args, name)
 
 
 if __name__ == "__main__":

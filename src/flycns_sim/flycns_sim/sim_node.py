@@ -210,7 +210,7 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return spin(SimNode, args)
+    return spin(SimNode, args, "sim")
 
 
 if __name__ == "__main__":
