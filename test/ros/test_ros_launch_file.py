@@ -1,36 +1,127 @@
-"""The ros2 launch file starts executables that exist, with parameters their nodes declare.
+"""The ros2 launch file starts start_graph's nodes with start_graph's parameters and defaults.
 
-`launch` is not installable here, so the file is checked statically; scripts/start_graph runs
-the same nodes with the same parameters in the graph tests.
+`launch` and `launch_ros` are not installable here, so the launch file runs against stand-ins
+that record what it asks for: its launch arguments, and the Node actions its OpaqueFunction
+returns once the arguments have values.
 """
-import ast
 import pathlib
 import re
+import runpy
+import sys
+import types
 
-SRC = pathlib.Path(__file__).resolve().parents[2] / "src"
+import pytest
+
+from flycns_bringup import launcher
+from flycns_bringup.launch_spec import launch_config
+from flycns_bringup.launcher import EXECUTABLES, GraphConfig, node_specs
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+SRC = REPO / "src"
 LAUNCH = SRC / "flycns_bringup" / "launch" / "flycns_graph.launch.py"
 
 
-def _entry_points() -> dict[tuple[str, str], pathlib.Path]:
-    out = {}
-    for setup in SRC.glob("*/setup.py"):
-        for exe, module in re.findall(r'"(\w+) = ([\w.]+):main"', setup.read_text()):
-            out[(setup.parent.name, exe)] = SRC / setup.parent.name / (module.replace(".", "/") + ".py")
-    return out
+class _Recorded:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    def __init__(self, name):
+        self.name = name
+
+    def perform(self, context):
+        return context[self.name]
+
+
+@pytest.fixture
+def launch_file(monkeypatch):
+    """The launch file's module, run against stand-ins for launch and launch_ros."""
+    actions = types.SimpleNamespace(DeclareLaunchArgument=type("DeclareLaunchArgument", (_Recorded,), {}),
+                                    OpaqueFunction=type("OpaqueFunction", (_Recorded,), {}),
+                                    SetEnvironmentVariable=type("SetEnvironmentVariable", (_Recorded,), {}))
+    stubs = {"launch": types.SimpleNamespace(LaunchDescription=type("LaunchDescription", (_Recorded,), {})),
+             "launch.actions": actions,
+             "launch.substitutions": types.SimpleNamespace(LaunchConfiguration=_LaunchConfiguration),
+             "launch_ros": types.SimpleNamespace(),
+             "launch_ros.actions": types.SimpleNamespace(Node=type("Node", (_Recorded,), {}))}
+    for name, module in stubs.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    monkeypatch.setenv("FLYCNS_ROOT", str(REPO))
+    return runpy.run_path(str(LAUNCH))
+
+
+def _launch(launch_file, **arguments) -> tuple[dict[str, str], list]:
+    """The launch's argument values (defaults overridden by `arguments`) and the Nodes it starts."""
+    entities = launch_file["generate_launch_description"]().args[0]
+    values = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    assert set(arguments) <= set(values), f"undeclared {set(arguments) - set(values)}"
+    values.update(arguments)
+    opaque = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
+    assert len(opaque) == 1
+    return values, opaque[0].kwargs["function"](values)
+
+
+def _start_graph_config(monkeypatch, tmp_path, argv: list[str]) -> GraphConfig:
+    """The GraphConfig scripts/start_graph runs for `argv`, caught before anything starts."""
+    seen = []
+    monkeypatch.setattr(launcher, "stop_on_signals", lambda: None)
+    monkeypatch.setattr(launcher, "run", lambda cfg: seen.append(cfg) or {})
+    assert launcher.main([*argv, "--out", str(tmp_path)]) == 0
+    return seen[0]
+
+
+def test_the_launch_file_starts_start_graphs_nodes_with_its_parameters(launch_file, tmp_path):
+    _, nodes = _launch(launch_file, out=str(tmp_path), qos="throttled_40000", episodes="0-1", noise="false")
+    cfg = GraphConfig(policy=launcher.default_policy(REPO), out=tmp_path, episodes="0-1", noise=False,
+                      qos="throttled_40000")
+    specs = node_specs(cfg)
+    assert [n.kwargs["name"] for n in nodes] == [name for name, _, _ in specs]
+    for node, (name, role, params) in zip(nodes, specs):
+        assert (node.kwargs["package"], node.kwargs["executable"]) == EXECUTABLES[role]
+        assert node.kwargs["parameters"] == [params]
+    bus = nodes[0].kwargs["parameters"][0]
+    assert bus["budget_fraction"] > 0 and bus["episodes"] == "0-1"  # the budget the audit checks against
+    assert all(n.kwargs["parameters"][0]["qos"] == "throttled_40000" for n in nodes)
+
+
+def test_the_launch_arguments_default_to_start_graphs_options(launch_file, monkeypatch, tmp_path):
+    values, _ = _launch(launch_file, out=str(tmp_path))
+    launched = launch_config(values, REPO)
+    started = _start_graph_config(monkeypatch, tmp_path, [])
+    for field in ("policy", "timing", "commands", "episodes", "steps", "seed", "noise", "record", "record_all",
+                  "qos", "qos_overrides", "hard_cap_bits", "link_faults", "out"):
+        assert getattr(launched, field) == getattr(started, field), field
+
+
+def test_a_throttled_node_is_launched_with_its_profile_file(launch_file, tmp_path):
+    _, nodes = _launch(launch_file, out=str(tmp_path), qos="throttled_40000")
+    env = {n.kwargs["name"]: n.kwargs["additional_env"] for n in nodes}
+    assert env["sim"] == {} and env["bus"] == {}  # they write no packet topic: synchronous publishing
+    profile = pathlib.Path(env["limb_2"]["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert profile.parent == tmp_path and "/limb_2/ascending" in profile.read_text()
+
+
+@pytest.mark.parametrize("argument", [{"timing": "realtim"}, {"qos_overrides": "/bus/slot=best_effort"},
+                                      {"noise": "maybe"}])
+def test_a_bad_launch_argument_is_refused_before_any_node_starts(launch_file, tmp_path, argument):
+    with pytest.raises(ValueError):
+        _launch(launch_file, out=str(tmp_path), **argument)
 
 
 def _declared(module: pathlib.Path) -> set[str]:
-    return set(re.findall(r'param\(self, "(\w+)"', module.read_text())) | {"qos", "qos_overrides"}
+    return set(re.findall(r'param\(self, "(\w+)"', module.read_text())) | {"qos", "qos_overrides", "recorder",
+                                                                             "link_faults", "link_fault_seed"}
 
 
-def test_launch_file_nodes_and_parameters_exist():
-    tree = ast.parse(LAUNCH.read_text())
-    entry_points = _entry_points()
-    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node"]
-    assert len(nodes) == 5
+def test_every_launched_parameter_is_declared_by_its_node(launch_file, tmp_path):
+    _, nodes = _launch(launch_file, out=str(tmp_path), record=str(tmp_path / "bag"))
+    entry_points = {}
+    for setup in SRC.glob("*/setup.py"):
+        for exe, module in re.findall(r'"(\w+) = ([\w.]+):main"', setup.read_text()):
+            entry_points[(setup.parent.name, exe)] = SRC / setup.parent.name / (module.replace(".", "/") + ".py")
+    assert "recorder" in {n.kwargs["name"] for n in nodes}
     for node in nodes:
-        kw = {k.arg: k.value for k in node.keywords}
-        key = (kw["package"].value, kw["executable"].value)
-        assert key in entry_points, f"no executable {key}"
-        params = {k.value for d in ast.walk(kw["parameters"]) if isinstance(d, ast.Dict) for k in d.keys}
-        assert params <= _declared(entry_points[key]), f"{key}: undeclared {params - _declared(entry_points[key])}"
+        module = entry_points[(node.kwargs["package"], node.kwargs["executable"])]
+        undeclared = set(node.kwargs["parameters"][0]) - _declared(module)
+        assert not undeclared, f"{node.kwargs['name']}: undeclared {undeclared}"
