@@ -15,8 +15,14 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- the topic table's viewer type: node_common.message_class imports it for a recorder of every topic -->
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- From PyPI, pinned in requirements/lock.txt (no rosdep keys): torch (agents, lazily), mcap (bags) -->
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- From PyPI, pinned in requirements/lock.txt, where no rosdep key installs them on Jazzy:
+       torch (agents, policy loading): rosdep's python3-torch key is the distribution's own package,
+       which Ubuntu 24.04 (Jazzy's platform) does not have;
+       mcap (bags): no rosdep key for the mcap library was found in rosdistro -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -12,7 +12,7 @@
   <exec_depend>flycns_bridge</exec_depend>
   <exec_depend>flycns_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- From PyPI, pinned in requirements/lock.txt (no rosdep keys): torch -->
+  <!-- torch comes through flycns_bridge's policy loading (see its package.xml) -->
 
   <test_depend>python3-pytest</test_depend>
 

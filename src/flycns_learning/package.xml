@@ -11,7 +11,11 @@
   <exec_depend>flycns_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- From PyPI, pinned in requirements/lock.txt (no rosdep keys): torch, onnxruntime (the teacher policy) -->
+  <!-- a pip key (source builds only, as this workspace is); the teacher policy -->
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
+  <!-- From PyPI, pinned in requirements/lock.txt, where no rosdep key installs it on Jazzy:
+       torch: rosdep's python3-torch key is the distribution's own package, which Ubuntu 24.04
+       (Jazzy's platform) does not have -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -19,7 +19,15 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- From PyPI, pinned in requirements/lock.txt (no rosdep keys): mujoco, playground (Go1 XMLs, installed with no deps), torch, onnxruntime (oracle), imageio and imageio-ffmpeg (video), pillow (video overlays) -->
+  <exec_depend>python3-imageio</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
+  <!-- pip keys (source builds only, as this workspace is): MuJoCo, and onnxruntime for the oracle -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
+  <!-- From PyPI, pinned in requirements/lock.txt, where no rosdep key installs them on Jazzy:
+       torch: rosdep's python3-torch key is the distribution's own package, which Ubuntu 24.04
+       (Jazzy's platform) does not have; imageio-ffmpeg (imageio's video backend): no key found;
+       playground (the Go1 XMLs, installed with no dependencies, read as files, never imported) -->
 
   <test_depend>python3-pytest</test_depend>
 
