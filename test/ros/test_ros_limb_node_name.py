@@ -23,14 +23,15 @@ def test_a_limb_is_named_after_its_index(cli, name):
 
 
 def _node_names(wanted: set[str], procs: list[subprocess.Popen], seconds: float = 90.0) -> set[str]:
-    """The node names on this domain once `wanted` are among them (or the time is up)."""
+    """The node names on this domain once `wanted` are among them and every limb has started (its
+    packet publisher is up: a node stopped while it is still starting may linger), or the time is up."""
     rclpy.init()
     node = rclpy.create_node("flycns_test_name_watch")
     try:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             names = set(node.get_node_names())
-            if wanted <= names:
+            if wanted <= names and all(node.count_publishers(f"/limb_{i}/ascending") for i in (1, 2)):
                 return names
             assert all(p.poll() is None for p in procs), "a limb node exited"
             rclpy.spin_once(node, timeout_sec=0.2)
