@@ -236,3 +236,56 @@ def test_record_repair_prints_what_it_dropped_and_refuses_bad_input(complete_bag
     assert f"kept {survivors} messages" in err and f"dropped {cut - good} bytes" in err
     assert bag_module.main([str(tmp_path / "nothing")]) == 2
     assert "no such bag folder" in capsys.readouterr().err
+
+
+# --- a chunk that fails its CRC -------------------------------------------------------------------
+
+def _damage_a_chunk(complete_bag: pathlib.Path, folder: pathlib.Path, torn: bool):
+    """A copy of the complete bag with one byte of a middle chunk's first message flipped (and,
+    if `torn`, cut in its summary); (that chunk's index, the file's bytes as damaged)."""
+    chunks, message, summary_start = _layout(complete_bag)
+    bad = chunks[len(chunks) // 2]
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    data[bad.chunk_start_offset + CHUNK_HEAD + message // 2] ^= 0xFF  # in the payload: the framing is whole
+    if torn:
+        data = data[:summary_start + 10]
+    mcap.write_bytes(bytes(data))
+    return bad, bytes(data)
+
+
+@pytest.mark.parametrize("torn", [True, False], ids=["torn file", "complete file"])
+def test_a_chunk_that_fails_its_crc_is_skipped_and_the_chunks_after_it_are_kept(complete_bag, tmp_path, torn):
+    folder = tmp_path / "bag"
+    bad, damaged = _damage_a_chunk(complete_bag, folder, torn)
+    lost = _in(bad)
+    survivors = [s for s in range(N) if not bad.message_start_time <= 1_000_000_000 + s * 20_000_000
+                 <= bad.message_end_time]
+    assert len(survivors) == N - lost and survivors[-1] == N - 1  # good chunks after the bad one
+
+    contents = read_messages(folder)
+    assert [deserialize_message(m.data, BusPacket).step for m in contents.messages] == survivors
+    assert [(d.offset, d.length) for d in contents.damaged] == [(bad.chunk_start_offset, bad.chunk_length)]
+    assert (contents.truncated is not None) is torn
+
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N - lost
+    assert [(d["offset"], d["bytes"]) for d in report["damaged_chunks"]] == [(bad.chunk_start_offset, bad.chunk_length)]
+    assert f"the chunk at byte {bad.chunk_start_offset}" in report["why"] and "fails its CRC" in report["why"]
+    assert ("torn tail" in report["why"]) is torn
+    assert report["kept_original"] == "bag_0.mcap" + (".truncated" if torn else ".damaged")
+    assert (folder / report["kept_original"]).read_bytes() == damaged  # the original, byte for byte
+    assert _steps_by_mcap(next(folder.glob("*.mcap"))) == _steps_by_rosbags(folder) == survivors
+    after = read_messages(folder)  # complete now, and still says what the repair left out
+    assert after.repaired and [d.offset for d in after.damaged] == [bad.chunk_start_offset]
+    assert (after.truncated is not None) is torn
+
+
+def test_record_repair_names_a_damaged_chunk_by_its_offset(complete_bag, tmp_path, capsys):
+    folder = tmp_path / "bag"
+    bad, _ = _damage_a_chunk(complete_bag, folder, torn=False)
+    assert bag_module.main([str(folder)]) == 0
+    err = capsys.readouterr().err
+    assert f"1 damaged chunks (at byte {bad.chunk_start_offset}; {bad.chunk_length} bytes) whose CRC fails" in err
+    assert "torn tail" not in err

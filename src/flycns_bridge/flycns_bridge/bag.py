@@ -4,8 +4,9 @@ Written from raw serialized (CDR) messages, so what is stored is byte for byte w
 The writer keeps chunks small and rewrites metadata.yaml as it goes, so a killed recorder
 leaves a file whose whole records can still be read: `read_messages` reads them and reports the
 truncated tail instead of failing, and `repair` (`scripts/record --repair BAG`) rewrites them
-into a complete file that any MCAP or rosbag2 reader opens. ROS-free: schemas come from the
-.msg files found on AMENT_PREFIX_PATH.
+into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails (bytes
+changed on disk, not cut) is reported by its offset and skipped: the chunks after it are kept.
+ROS-free: schemas come from the .msg files found on AMENT_PREFIX_PATH.
 """
 from __future__ import annotations
 
@@ -210,12 +211,26 @@ class BagMessage:
     data: bytes
 
 
+@dataclass(frozen=True)
+class DamagedChunk:
+    """A whole chunk record whose content fails its CRC: its messages are not read."""
+
+    file: str
+    offset: int  # of the chunk record in the file
+    length: int  # bytes of the whole record
+    why: str
+
+    def as_dict(self) -> dict:
+        return {"file": self.file, "offset": self.offset, "bytes": self.length, "why": self.why}
+
+
 @dataclass
 class BagContents:
     messages: list[BagMessage]
     truncated: str | None  # why the recording ends early (a torn or a repaired file), or None
-    dropped_bytes: int = 0  # the torn tail past the last whole record (of the original, once repaired)
-    repaired: bool = False  # complete now: `repair` rewrote it from a cut recording
+    dropped_bytes: int = 0  # the torn tail and the damaged chunks (of the original, once repaired)
+    repaired: bool = False  # complete now: `repair` rewrote it from a cut or damaged recording
+    damaged: list[DamagedChunk] = field(default_factory=list)  # skipped, with later chunks still read
 
 
 # --- Reading a torn file record by record (MCAP spec: https://mcap.dev/spec) ---------------------
@@ -239,10 +254,17 @@ class McapScan:
     messages: list[Message] = field(default_factory=list)
     complete: bool = False  # data end, summary, footer and closing magic are all whole
     stopped: str | None = None  # why the file ends short of complete
+    damaged: list[DamagedChunk] = field(default_factory=list)
+    orphaned: int = 0  # messages after a damaged chunk on a channel only that chunk defined
+
+    @property
+    def torn_bytes(self) -> int:
+        """What follows the readable records of a file cut short (of a complete one: its summary)."""
+        return 0 if self.complete else self.size - self.good_bytes
 
     @property
     def dropped_bytes(self) -> int:
-        return self.size - self.good_bytes
+        return self.torn_bytes + sum(d.length for d in self.damaged)
 
     def add(self, record: McapRecord) -> None:
         if isinstance(record, Schema):
@@ -250,7 +272,11 @@ class McapScan:
         elif isinstance(record, Channel):
             self.channels[record.id] = record
         elif isinstance(record, Message):
-            if record.channel_id not in self.channels:  # never so in a file cut short: it is damaged
+            if record.channel_id not in self.channels:
+                if self.damaged:  # its channel record may have been in the damaged chunk
+                    self.orphaned += 1
+                    return
+                # Never so in a file only cut short: it is damaged.
                 raise BagError(f"{self.path}: a message on channel {record.channel_id} before that channel's record")
             self.messages.append(record)
 
@@ -292,12 +318,7 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
         if opcode == Opcode.HEADER:
             scan.profile = Header.read(body).profile
         elif opcode == Opcode.CHUNK:
-            try:
-                inner = breakup_chunk(Chunk.read(body), validate_crc=True)
-            except CRCValidationError as exc:  # a whole chunk with other bytes in it: damaged, not cut
-                scan.stopped = f"the chunk at byte {pos} fails its CRC ({exc})"
-                return scan
-            for r in inner:
+            for r in _chunk_records(scan, body, pos, stop):
                 scan.add(r)
         elif (r := _schema_channel_or_message(opcode, body, stop - start)) is not None:
             scan.add(r)  # schemas, channels and messages outside chunks
@@ -312,6 +333,17 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
     if len(scan.messages) > before:
         scan.stopped += f"; {len(scan.messages) - before} whole messages taken from that torn chunk"
     return scan
+
+
+def _chunk_records(scan: McapScan, body: ReadDataStream, pos: int, stop: int) -> list[McapRecord]:
+    """The records of the whole chunk at `pos`; none if it is damaged (its CRC fails: other bytes
+    in it than were written, not a cut), which `scan` notes. The record's own length is whole, so
+    the scan goes on after it: one bad chunk must not cost every good one behind it."""
+    try:
+        return breakup_chunk(Chunk.read(body), validate_crc=True)
+    except CRCValidationError as exc:
+        scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, f"fails its CRC ({exc})"))
+        return []
 
 
 def _salvage_torn_chunk(buf: bytes, pos: int, scan: McapScan) -> None:
@@ -352,28 +384,39 @@ def _bag_files(folder: str | pathlib.Path) -> list[pathlib.Path]:
 
 
 def read_messages(folder: str | pathlib.Path) -> BagContents:
-    """Every message of a bag folder in file order; a truncated tail is reported, not raised."""
-    messages: list[BagMessage] = []
-    truncated, dropped, repaired_any = None, 0, False
+    """Every message of a bag folder in file order; a truncated tail or a damaged chunk is
+    reported, not raised."""
+    contents = BagContents([], None)
     for path in _bag_files(folder):
-        with open(path, "rb") as f:
-            try:  # a complete file: the indexed reader
-                reader = make_reader(f)
-                found = [BagMessage(channel.topic, schema.name, message.log_time, message.data)
-                         for schema, channel, message in reader.iter_messages(log_time_order=False)]
-                repaired = next((m.metadata for m in reader.iter_metadata() if m.name == REPAIR_RECORD), None)
-            except Exception as exc:  # no summary or footer: take the records that are whole
-                scan = scan_mcap(path)
-                truncated = f"{path.name}: {exc.__class__.__name__}: {exc}; {scan.stopped}"
-                dropped += scan.dropped_bytes
-                found = [_bag_message(scan, m) for m in scan.messages]
-            else:
-                if repaired is not None:  # complete now, but the recording it holds was cut
-                    truncated = f"{path.name}: repaired; {repaired['why']}"
-                    dropped += int(repaired["dropped_bytes"])
-                    repaired_any = True
-        messages.extend(found)
-    return BagContents(messages, truncated, dropped, repaired_any)
+        part = _read_file(path)
+        contents.messages.extend(part.messages)
+        contents.truncated = part.truncated or contents.truncated
+        contents.dropped_bytes += part.dropped_bytes
+        contents.repaired |= part.repaired
+        contents.damaged.extend(part.damaged)
+    return contents
+
+
+def _read_file(path: pathlib.Path) -> BagContents:
+    with open(path, "rb") as f:
+        try:  # a complete file: the indexed reader (checking CRCs, so that a damaged chunk goes to the scan)
+            reader = make_reader(f, validate_crcs=True)
+            found = [BagMessage(channel.topic, schema.name, message.log_time, message.data)
+                     for schema, channel, message in reader.iter_messages(log_time_order=False)]
+            note = next((m.metadata for m in reader.iter_metadata() if m.name == REPAIR_RECORD), None)
+        except Exception as exc:  # no summary or footer, or a damaged chunk: take the records that are whole
+            scan = scan_mcap(path)
+            truncated = None if scan.complete else f"{path.name}: {exc.__class__.__name__}: {exc}; {scan.stopped}"
+            return BagContents([_bag_message(scan, m) for m in scan.messages], truncated, scan.dropped_bytes,
+                               damaged=scan.damaged)
+    if note is None:
+        return BagContents(found, None)
+    # Complete now, but the recording it holds was cut or damaged: the note says how.
+    damaged = [DamagedChunk(path.name, offset, length, "failed its CRC (found by the repair)")
+               for offset, length in json.loads(note.get("damaged_chunks", "[]"))]
+    torn = int(note.get("torn_bytes", note["dropped_bytes"]))  # notes of older repairs: only torn tails
+    truncated = f"{path.name}: repaired; {note['why']}" if torn or not damaged else None
+    return BagContents(found, truncated, int(note["dropped_bytes"]), True, damaged)
 
 
 def _bag_message(scan: McapScan, m: Message) -> BagMessage:
@@ -388,34 +431,52 @@ def repair(folder: str | pathlib.Path) -> dict:
     """Make the bag of a killed recorder a complete one, in place: its readable messages are
     written into a new file beside the torn one, which is kept as `<name>.mcap.truncated` (a hard
     link, made before the swap) while the new file is renamed over `<name>.mcap`; metadata.yaml is
-    written anew from what the repaired file holds. A complete bag is left as it is."""
+    written anew from what the repaired file holds. A chunk whose CRC fails is left out (the
+    chunks after it are kept) and named by its offset; a complete file with such a chunk is
+    repaired the same way, its original kept as `<name>.mcap.damaged`. A complete, undamaged bag
+    is left as it is. The original file's bytes are never changed."""
     files = _bag_files(folder)
     if len(files) != 1:
         raise BagError(f"{folder}: {len(files)} .mcap files; a recorder writes one, so this repairs only such bags")
     path = files[0]
     scan = scan_mcap(path)
     report: dict = {"bag": str(folder), "file": path.name, "repaired": False, "messages": len(scan.messages)}
-    if scan.complete:
+    if scan.complete and not scan.damaged:
         return report | {"why": "complete: nothing to repair"}
     if not scan.messages:
-        raise BagError(f"{path}: no readable message before byte {scan.good_bytes} ({scan.stopped}); nothing to repair")
-    kept = path.with_name(path.name + ".truncated")
+        raise BagError(f"{path}: no readable message before byte {scan.good_bytes} ({_what_is_lost(scan)}); "
+                       "nothing to repair")
+    kept = path.with_name(path.name + (".damaged" if scan.complete else ".truncated"))
     if kept.exists() and not kept.samefile(path):  # the same inode: an earlier repair stopped before its swap
         raise BagError(f"{kept} exists and is not {path.name}; move it away before repairing again")
     last_ns = max(m.log_time for m in scan.messages)
-    why = f"{scan.stopped}; {scan.dropped_bytes} bytes after byte {scan.good_bytes} dropped"
-    note = {"why": why, "dropped_bytes": str(scan.dropped_bytes), "good_bytes": str(scan.good_bytes),
+    why = _what_is_lost(scan)
+    damaged = [[d.offset, d.length] for d in scan.damaged]
+    note = {"why": why, "dropped_bytes": str(scan.dropped_bytes), "torn_bytes": str(scan.torn_bytes),
+            "damaged_chunks": json.dumps(damaged), "good_bytes": str(scan.good_bytes),
             "original_bytes": str(scan.size), "last_good_log_time_ns": str(last_ns), "original": kept.name}
     if not kept.exists():
         os.link(path, kept)
-    atomic_write(path, lambda f: _write_mcap(f, scan, note))
+    atomic_write(path, lambda f: _write_mcap(f, scan, note))  # a new inode: the kept original is untouched
     topics = _topics(scan)
     write_metadata(path.parent, path.name, topics, min(m.log_time for m in scan.messages), last_ns)
     return report | {
-        "repaired": True, "why": why, "dropped_bytes": scan.dropped_bytes, "good_bytes": scan.good_bytes,
-        "original_bytes": scan.size, "last_good_log_time_ns": last_ns, "kept_original": kept.name,
-        "messages_per_topic": {t.name: t.count for t in topics},
+        "repaired": True, "why": why, "dropped_bytes": scan.dropped_bytes, "torn_bytes": scan.torn_bytes,
+        "damaged_chunks": [d.as_dict() for d in scan.damaged], "orphaned_messages": scan.orphaned,
+        "good_bytes": scan.good_bytes, "original_bytes": scan.size, "last_good_log_time_ns": last_ns,
+        "kept_original": kept.name, "messages_per_topic": {t.name: t.count for t in topics},
     }
+
+
+def _what_is_lost(scan: McapScan) -> str:
+    """What a repair of `scan` leaves out, in words: each damaged chunk, then the torn tail."""
+    parts = [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
+             "after it kept" for d in scan.damaged]
+    if scan.orphaned:
+        parts.append(f"{scan.orphaned} later messages on channels defined only in a damaged chunk dropped")
+    if not scan.complete:
+        parts.append(f"{scan.stopped}; {scan.torn_bytes} bytes of torn tail after byte {scan.good_bytes} dropped")
+    return "; ".join(parts)
 
 
 def _write_mcap(stream: BinaryIO, scan: McapScan, note: dict[str, str]) -> None:
@@ -463,9 +524,14 @@ def main(argv: list[str] | None = None) -> int:
     bag, report = done
     if report["repaired"]:
         last = datetime.datetime.fromtimestamp(report["last_good_log_time_ns"] / 1e9, datetime.timezone.utc)
+        damaged = report["damaged_chunks"]
+        lost = [f"{len(damaged)} damaged chunks (at byte {', '.join(str(d['offset']) for d in damaged)}; "
+                f"{sum(d['bytes'] for d in damaged)} bytes) whose CRC fails"] if damaged else []
+        if report["torn_bytes"]:
+            lost.append(f"{report['torn_bytes']} bytes of torn tail")
         print(f"[record --repair] {bag}: kept {report['messages']} messages (the last logged at "
-              f"{last.isoformat()}), dropped {report['dropped_bytes']} bytes of torn tail; the original file "
-              f"is {bag / report['kept_original']}", file=sys.stderr)
+              f"{last.isoformat()}), dropped {' and '.join(lost) or 'nothing but the missing summary'}; "
+              f"the original file is {bag / report['kept_original']}", file=sys.stderr)
     return 0
 
 
