@@ -1,5 +1,8 @@
-"""The audit of a cut recording: the steps its end cut short are truncation, anything else a mismatch."""
+"""The audit of a recording that holds part of a run: the steps its start or end cut short are
+truncation, anything else a mismatch; rejections compare over the span it holds; it says
+whether it checked MACs."""
 import pathlib
+import struct
 
 import numpy as np
 import pytest
@@ -8,57 +11,137 @@ rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scrip
 from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from flycns_bridge import codec  # noqa: E402
+from flycns_bridge import auth, codec, wire  # noqa: E402
 from flycns_bridge.audit import audit, main  # noqa: E402
 from flycns_bridge.bag import BagWriter, qos_yaml, repair  # noqa: E402
 from flycns_bridge.bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction  # noqa: E402
-from flycns_bridge.topics import ACK_TOPIC, STATS_TOPIC  # noqa: E402
+from flycns_bridge.topics import ACK_TOPIC, SLOT_TOPIC, STATS_TOPIC  # noqa: E402
 
 STEPS = 10
+FIRST = 3  # the first step a late recording holds
+LAG = 4  # the steps a lagging recorder held before it wrote them
+KEY = bytes(range(32))
+BUS = 0xB05
 
 
-def _record(folder: pathlib.Path, *, lost: set[tuple[int, int]] = frozenset(), end: str = "after the stats",
-            complete: bool = False) -> None:
-    """A lockstep recording of STEPS steps (the sim's sense ack, then all four limbs ascending,
-    then the bus's stats), that ends as `end` says:
-    "after the stats" of the last step, "before the stats" (two of its packets in, no stats), or
-    "before the last packet" (its stats came in before limb 3's packet did, and then it stopped).
-    `lost` (step, limb): packets missing from the recording itself."""
+def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: str = "after the stats",
+            lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
+            earlier_rejections: int = 0,
+            key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
+            lagging: bool = False, complete: bool = False) -> None:
+    """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
+    ack, all four limbs ascending, the bus's stats; then STOP), cut as a recorder would cut it.
+
+    `start`: "at the episode start" (it heard EPISODE_START), or it joined late, its first step
+    FIRST: "before the stats" (two of that step's packets in, not its stats) or "before a packet"
+    (its stats and three packets in, limb 0's packet was sent before that topic matched).
+    `end`: "at the stop" (the last stats, then STOP), "after the stats" of the last step (no
+    STOP), "before the stats" (two of its packets in, no stats), "before the last packet" (its
+    stats came in before limb 3's packet did). `lost` (step, limb): packets missing from the
+    recording itself. `refused` step -> whether the bus counted it: a packet on limb 0's topic
+    naming limb 1, refused by any reader. `malformed` steps: 30 bytes of a packet on limb 0's
+    topic, which the bus counted as refused. `earlier_rejections`: the bus's total before the
+    recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
+    packet's MAC is wrong, and the bus (with the key) refused it. `lagging`: the recorder, busy
+    starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
+    in turn (their stamps say when they were sent; otherwise stamp and log time agree).
+    `complete`: the file was closed (Ctrl-C, STOP), else it is what a kill after the last flush
+    leaves."""
     bag = BagWriter(folder)
     for limb in range(NUM_LIMBS):
         bag.add_topic(f"/limb_{limb}/ascending", "flycns_msgs/msg/BusPacket", qos_yaml(True, 64))
-    bag.add_topic(STATS_TOPIC, "flycns_msgs/msg/BusStats", qos_yaml(True, 64))
-    bag.add_topic(ACK_TOPIC, "flycns_msgs/msg/SlotAck", qos_yaml(True, 64))
-    clock = iter(range(1_000_000_000, 2_000_000_000, 1_000_000))
-    for step in range(STEPS):
-        raws = [serialize_message(codec.encode(BusPacket, np.full(32, step, np.float32), episode=0, step=step,
-                                               limb=limb, direction=Direction.ASCENDING)) for limb in range(NUM_LIMBS)]
-        stats = BusStats(episode=0, step=step, ascending_bits=NUM_LIMBS * BITS_PER_PACKET, ascending_packets=NUM_LIMBS,
-                         ascending_wire_bytes=sum(len(r) for r in raws), ascending_sent_mask_limbs=[1] * NUM_LIMBS)
-        last = step == STEPS - 1
-        sensed = SlotAck(role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step)
+    for topic, type_name in ((STATS_TOPIC, "BusStats"), (ACK_TOPIC, "SlotAck"), (SLOT_TOPIC, "BusSlot")):
+        bag.add_topic(topic, f"flycns_msgs/msg/{type_name}", qos_yaml(True, 64))
+    late = start != "at the episode start"
+    if not late:
+        bag.write(SLOT_TOPIC, _control(BusSlot(bus_id=BUS, phase=BusSlot.PHASE_EPISODE_START), key, _at(-1)), _at(-1))
+    total_rejected, held = earlier_rejections, []
+    first = FIRST if late else 0
+    for step in range(first, STEPS):
+        raws = [_packet(step, limb, key, forged=(step, limb) in forged_mac, stamp_ns=_at(step, 1 + limb))
+                for limb in range(NUM_LIMBS)]
+        counted = [limb for limb in range(NUM_LIMBS) if (step, limb) not in forged_mac]
+        rejected = (len(forged_mac & {(step, limb) for limb in range(NUM_LIMBS)}) + int(refused.get(step, False))
+                    + int(step in malformed))
+        total_rejected += rejected
+        stats = BusStats(episode=0, step=step, ascending_bits=len(counted) * BITS_PER_PACKET,
+                         ascending_packets=len(counted), ascending_wire_bytes=sum(len(raws[i]) for i in counted),
+                         ascending_sent_mask_limbs=[int(i in counted) for i in range(NUM_LIMBS)],
+                         rejected_packets=rejected, total_rejected=total_rejected, authenticated=key is not None)
+        stats.header.stamp.sec, stats.header.stamp.nanosec = divmod(_at(step, 8), 1_000_000_000)
         writes = [(f"/limb_{limb}/ascending", raw) for limb, raw in enumerate(raws) if (step, limb) not in lost]
-        if last and end == "before the stats":
+        if step in refused:
+            writes.append(("/limb_0/ascending", _packet(step, 1, key, stamp_ns=_at(step, 6))))
+        if step in malformed:
+            writes.append(("/limb_0/ascending", _packet(step, 0, key, stamp_ns=_at(step, 6))[:30]))
+        if late and step == FIRST and start == "before the stats":
+            writes = writes[2:]
+        elif late and step == FIRST:
+            writes = writes[1:] + [(STATS_TOPIC, serialize_message(stats))]
+        elif step == STEPS - 1 and end == "before the stats":
             writes = writes[:2]
-        elif last and end == "before the last packet":
+        elif step == STEPS - 1 and end == "before the last packet":
             writes = writes[:3] + [(STATS_TOPIC, serialize_message(stats))]
         else:
             writes.append((STATS_TOPIC, serialize_message(stats)))
-        for topic, raw in [(ACK_TOPIC, serialize_message(sensed))] + writes:
-            bag.write(topic, raw, next(clock))
+        sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step)
+        sent = [(ACK_TOPIC, _control(sensed, key, _at(step)))] + writes
+        if lagging and step < first + LAG:
+            held += sent
+            if step == first + LAG - 1:  # the recorder spins at last: one topic's queue, then the next
+                for n, (topic, raw) in enumerate(sorted(held, key=lambda w: w[0] != STATS_TOPIC)):
+                    bag.write(topic, raw, _at(step, 9) + n)
+            continue
+        for topic, raw in sent:
+            bag.write(topic, raw, _sent_ns(raw))
+    if end == "at the stop":
+        bag.write(SLOT_TOPIC, _control(BusSlot(bus_id=BUS, step=STEPS, phase=BusSlot.PHASE_STOP), key, _at(STEPS)),
+                  _at(STEPS))
     if complete:
         bag.close()
     else:
         bag.flush()  # what a kill after the last flush leaves: no summary, no footer
 
 
+def _at(step: int, ms: int = 0) -> int:
+    """The wall clock (ns) `ms` into a step of 10 ms."""
+    return 1_000_000_000 + (step + 1) * 10_000_000 + ms * 1_000_000
+
+
+def _sent_ns(raw: bytes) -> int:
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _packet(step: int, limb: int, key: bytes | None, forged: bool = False, stamp_ns: int = 0) -> bytes:
+    msg = codec.encode(BusPacket, np.full(32, step, np.float32), episode=0, step=step, limb=limb,
+                       direction=Direction.ASCENDING)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    auth.sign(msg, key)
+    if forged:
+        msg.mac = np.full(8, 0xAA, np.uint8)
+    return serialize_message(msg)
+
+
+def _control(msg, key: bytes | None, stamp_ns: int) -> bytes:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    return auth.sign_raw(wire.codec(type(msg)), serialize_message(msg), key)
+
+
+def _steps(report: dict) -> list[int]:
+    return [m["step"] for m in report["mismatches"]]
+
+
+# --- the end of a recording ----------------------------------------------------------------------
+
 @pytest.mark.parametrize("end", ["before the stats", "before the last packet"])
 def test_a_step_cut_short_by_the_end_of_a_killed_recording_is_truncation(tmp_path, end):
     _record(tmp_path / "bag", end=end)
     report = audit(tmp_path / "bag")
-    assert report["truncated"] and report["truncated_steps"] == 1
+    assert report["truncated"] and report["ended_before_stop"] and report["truncated_steps"] == 1
+    assert (report["truncated_at_start"], report["truncated_at_end"]) == (0, 1)
     assert report["matches_bus_stats"] and report["mismatches"] == [] and report["rejected"] == 0
-    assert report["steps"] == STEPS
+    assert report["steps"] == STEPS and report["whole_steps"] == STEPS - 1
     assert main([str(tmp_path / "bag")]) == 0
 
 
@@ -80,9 +163,134 @@ def test_a_packet_lost_before_the_end_is_a_mismatch_even_in_a_cut_recording(tmp_
     assert not report["matches_bus_stats"] and main([str(tmp_path / "bag")]) == 1
 
 
-def test_a_complete_recording_has_no_truncated_steps(tmp_path):
-    _record(tmp_path / "bag", end="before the stats", complete=True)
+def test_a_recording_closed_before_the_stop_is_cut_at_its_end_though_its_file_is_complete(tmp_path, capsys):
+    _record(tmp_path / "bag", end="before the stats", complete=True)  # Ctrl-C mid-run
     report = audit(tmp_path / "bag")
-    assert report["truncated"] is None and report["truncated_steps"] == 0
-    assert [m["step"] for m in report["mismatches"]] == [STEPS - 1]
+    assert report["truncated"] is None and report["ended_before_stop"]
+    assert (report["truncated_steps"], report["truncated_at_end"]) == (1, 1) and report["matches_bus_stats"]
+    assert main([str(tmp_path / "bag")]) == 0
+    assert "ended before the bus's STOP: 1 steps cut short" in capsys.readouterr().err
+
+
+def test_a_recording_that_lasted_to_the_stop_has_no_truncated_steps(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", lost={(STEPS - 1, 3)}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert not report["ended_before_stop"] and report["truncated_steps"] == 0
+    assert _steps(report) == [STEPS - 1]
     assert main([str(tmp_path / "bag")]) == 1
+
+
+# --- the start of a recording --------------------------------------------------------------------
+
+@pytest.mark.parametrize("start", ["before the stats", "before a packet"])
+def test_the_first_step_of_a_recording_that_joined_late_is_truncation(tmp_path, start):
+    _record(tmp_path / "bag", start=start, end="at the stop", complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["began_after_start_of_episodes"] == [0] and not report["ended_before_stop"]
+    assert (report["truncated_steps"], report["truncated_at_start"], report["truncated_at_end"]) == (1, 1, 0)
+    # Its steps are far ahead of step 0: no packet of them is taken for one from the future.
+    assert report["rejected"] == 0 and report["mismatches"] == [] and report["matches_bus_stats"]
+    assert report["steps"] == STEPS - FIRST and report["whole_steps"] == STEPS - FIRST - 1
+    assert report["bits_per_step"] == NUM_LIMBS * BITS_PER_PACKET  # the cut step is not averaged in
+    assert main([str(tmp_path / "bag")]) == 0
+
+
+def test_a_packet_lost_after_the_start_of_a_late_recording_is_a_mismatch(tmp_path):
+    _record(tmp_path / "bag", start="before the stats", lost={(FIRST + 2, 1)}, end="at the stop", complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["truncated_at_start"] == 1 and _steps(report) == [FIRST + 2]
+    assert main([str(tmp_path / "bag")]) == 1
+
+
+def test_a_packet_lost_at_the_start_of_an_episode_the_recording_heard_begin_is_a_mismatch(tmp_path):
+    _record(tmp_path / "bag", lost={(0, 0)}, end="at the stop", complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["began_after_start_of_episodes"] == [] and report["truncated_steps"] == 0
+    assert _steps(report) == [0]
+
+
+@pytest.mark.parametrize("start", ["at the episode start", "before a packet"])
+def test_a_recorder_that_wrote_its_first_steps_topic_by_topic_is_replayed_in_the_order_they_were_sent(
+        tmp_path, start):
+    _record(tmp_path / "bag", start=start, end="at the stop", lagging=True, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["rejected"] == 0 and report["mismatches"] == [] and report["matches_bus_stats"]
+    assert report["truncated_steps"] == (0 if start == "at the episode start" else 1)
+
+
+# --- rejections over the recorded span -----------------------------------------------------------
+
+def test_rejections_compare_over_the_span_a_late_recording_holds(tmp_path):
+    _record(tmp_path / "bag", start="before a packet", end="at the stop", refused={FIRST + 3: True},
+            earlier_rejections=7, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["stats_total_rejected"] == 8  # since the bus started: 7 the recording never saw
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (1, 1)
+    assert report["matches_bus_stats"] and main([str(tmp_path / "bag")]) == 0
+
+
+def test_a_refused_packet_the_bus_did_not_count_is_a_mismatch(tmp_path):
+    _record(tmp_path / "bag", start="before a packet", end="at the stop", refused={FIRST + 3: False},
+            earlier_rejections=7, complete=True)
+    report = audit(tmp_path / "bag")
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (1, 0)
+    assert report["mismatches"] == [] and not report["matches_bus_stats"]
+    assert main([str(tmp_path / "bag")]) == 1
+
+
+def test_a_malformed_packet_counts_as_one_rejection_as_the_bus_counts_it(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", malformed={4}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["rejected"] == 1 and report["reject_reasons"] == {"malformed": 1}
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (1, 1)
+    assert report["matches_bus_stats"]
+
+
+def test_a_whole_recording_compares_every_rejection_from_its_first_step(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", refused={0: True, 5: True}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (2, 2)
+    assert report["matches_bus_stats"]
+
+
+# --- MACs ----------------------------------------------------------------------------------------
+
+def test_without_a_key_the_audit_says_it_did_not_check_macs(tmp_path, monkeypatch, capsys):
+    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
+        monkeypatch.delenv(name, raising=False)
+    _record(tmp_path / "bag", end="at the stop", key=KEY, forged_mac={(5, 2)}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert not report["mac_checked"] and report["key_source"] is None and report["bus_authenticated"]
+    assert _steps(report) == [5]  # the forged packet counted as genuine
+    assert main([str(tmp_path / "bag")]) == 1
+    assert "MACs NOT checked (the bus checked MACs: this audit cannot)" in capsys.readouterr().err
+
+
+def test_with_the_run_s_key_file_the_audit_checks_macs_and_says_where_the_key_came_from(tmp_path, monkeypatch, capsys):
+    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
+        monkeypatch.delenv(name, raising=False)
+    _record(tmp_path / "bag", end="at the stop", key=KEY, forged_mac={(5, 2)}, complete=True)
+    key_file = tmp_path / "run.key"
+    key_file.write_text(KEY.hex())
+    assert main([str(tmp_path / "bag"), "--key-file", str(key_file)]) == 0
+    err = capsys.readouterr().err
+    assert f"MACs checked with the key from {key_file}" in err and "NOT checked" not in err
+    report = audit(tmp_path / "bag", KEY)
+    assert report["mac_checked"] and report["reject_reasons"] == {"unauthenticated": 1}
+    assert not report["ended_before_stop"] and report["forged_slots"] == 0
+
+
+def test_with_the_wrong_key_no_slot_counts_and_every_packet_is_refused(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", key=KEY, complete=True)
+    report = audit(tmp_path / "bag", bytes(32))
+    assert report["forged_slots"] == 2 and report["ended_before_stop"]  # its STOP is no evidence
+    assert report["reject_reasons"] == {"unauthenticated": NUM_LIMBS * STEPS} and len(report["mismatches"]) == STEPS
+    assert report["truncated_steps"] == 0 and not report["matches_bus_stats"]
+
+
+def test_a_bad_key_file_is_refused_before_the_audit(tmp_path, capsys):
+    _record(tmp_path / "bag", complete=True)
+    (tmp_path / "bad.key").write_text("not hex")
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "bag"), "--key-file", str(tmp_path / "bad.key")])
+    assert "not hex" in capsys.readouterr().err

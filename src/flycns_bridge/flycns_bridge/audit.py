@@ -2,22 +2,38 @@
 
 The packets are counted with the bus's own meter (flycns_bridge.metering), so a difference
 between the two is a real disagreement between what crossed DDS and what the bus reported,
-not a difference of rules. A truncated bag (a killed recorder's, repaired or not: it is read
-as it is, never changed) is audited as far as it is readable: the steps at its end that the cut
-left without their /bus/stats or some of their packets count as truncated, not as mismatches.
+not a difference of rules. The recount replays each topic in the order it was recorded and the
+topics in the order their messages were sent (replay_order): a recorder's own order across
+topics need not be the bus's. MACs are checked when the audit has the run's key (given, left in
+the bag as bus.key, or in FLYCNS_BUS_KEY(_FILE)); the report says whether it had one
+(`mac_checked`): without it a forged packet counts as genuine.
+
+A recording may hold only part of the run, and the bag's own slots say which part: one that
+began after an episode started (scripts/record joins a running graph) holds no EPISODE_START
+of that episode, and one that ended before the run did (Ctrl-C, a killed recorder's torn file,
+repaired or not: it is read as it is, never changed) holds no STOP. The steps such a cut left
+without their /bus/stats or some of their packets count as truncated (at the start or at the
+end), not as mismatches, and are left out of the per-step figures; rejections are compared over
+the span of /bus/stats the bag holds.
 """
 from __future__ import annotations
 
+import argparse
+import heapq
+import os
 import pathlib
+import struct
 import sys
 from collections import Counter
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import auth, wire
 from .admission import Window
-from .bag import bag_command, read_messages
+from .bag import BagMessage, bag_command, read_messages
 from .bus_spec import BITS_PER_PACKET, FULL_BITS_PER_STEP, NUM_LIMBS
 from .metering import BusMeter, StepStats
 from .schedule import FUTURE_STEPS
@@ -26,108 +42,244 @@ from .topics import ACK_TOPIC, PACKET_CHANNELS, SLOT_TOPICS, STATS_TOPIC
 if TYPE_CHECKING:
     from flycns_msgs.msg import BusStats
 
+Key = tuple[int, int]  # (episode, step)
+Channel = tuple[int, int]  # (direction, limb)
 
-def audit(bag: str | pathlib.Path, key: bytes | None = None) -> dict:
+
+def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | None = "given") -> dict:
     """The audit report of one bag folder (see module docstring). Packets are checked against
-    `key`, else the finished run's key the launcher left in the bag (auth.RUN_KEY_FILE), else
-    FLYCNS_BUS_KEY(_FILE); with none of them the MACs go unchecked."""
-    key = key or auth.finished_run_key(bag) or auth.key_from_env()
-    from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck
-    from rclpy.serialization import deserialize_message
-
-
+    `key` (from `key_source`), else the finished run's key the launcher left in the bag
+    (auth.RUN_KEY_FILE), else FLYCNS_BUS_KEY(_FILE); with none of them the MACs go unchecked,
+    and `mac_checked` says so."""
+    key, key_source = choose_key(bag, key, key_source)
     contents = read_messages(bag)
-    # As the bus meters, a packet two steps behind the current step is stale: realtime (its slots
-    # carry deadlines) counts steps by the sim's reports, lockstep by the bus's closed steps.
-    realtime = any(m.topic in SLOT_TOPICS and deserialize_message(m.data, BusSlot).deadline.sec > 0
-                   for m in contents.messages)
-    packets = wire.codec(BusPacket)
-    meter = BusMeter(packets, key)
-    reported: dict[tuple[int, int], object] = {}
-    per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
-    undecodable = 0
-    episodes: set[int] = set()
-    current: dict[int, int] = {}  # episode -> the current step as the bus knew it
-    sensed: dict[int, int] = {}  # episode -> the sim's last reported step
-    last_packet: dict[tuple[int, int], tuple[int, int]] = {}  # (direction, limb) -> last (episode, step) recorded
-    for m in contents.messages:
-        where = PACKET_CHANNELS.get(m.topic)
-        if where is not None:
-            try:
-                episode = int(packets.deserialize(m.data).episode)
-            except wire.WireError:
-                undecodable += 1  # the meter counts it as malformed, as the bus did
-                episode = None
-            if episode is not None and episode not in episodes:  # as the bus does at each episode start
-                episodes.add(episode)
-                meter.new_episode()
-            # The bus's window (schedule.BusSchedule.window), rebuilt from what the bag holds.
-            now = current.get(episode)
-            window = Window(None, None if now is None else now - 1, sensed.get(episode, 0) + FUTURE_STEPS)
-            msg, rejection = meter.packet(m.data, where[0], where[1], window)
-            if msg is not None:  # counted or refused, it came in: its topic was not cut before it
-                channel, at = (int(where[0]), where[1]), (int(msg.episode), int(msg.step))
-                last_packet[channel] = max(last_packet.get(channel, at), at)
-            if rejection is None:
-                per_limb[int(where[0]), where[1]] += 1
-        elif m.topic == ACK_TOPIC:
-            ack = deserialize_message(m.data, SlotAck)
-            if ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
-                sensed[int(ack.episode)] = max(sensed.get(int(ack.episode), 0), int(ack.step))
-                if realtime:
-                    current[int(ack.episode)] = sensed[int(ack.episode)]
-        elif m.topic == STATS_TOPIC:
-            stats = deserialize_message(m.data, BusStats)
-            reported[(int(stats.episode), int(stats.step))] = stats
-            if not realtime:
-                current[int(stats.episode)] = int(stats.step) + 1
-
-    steps = sorted(set(reported) | set(meter.open))
-    counted = np.array([meter.stats(*k).bits for k in steps], dtype=np.int64).reshape(-1, 2)
-    mismatches, truncated_steps = [], 0
-    last_stats = max(reported) if reported else None
-    for key in steps:
-        mismatch = _mismatch(key, meter.stats(*key), reported.get(key))
-        if mismatch is None:
-            continue
-        if contents.truncated and _cut_short(key, meter.stats(*key), reported.get(key), last_stats, last_packet):
-            truncated_steps += 1
-        else:
-            mismatches.append(mismatch)
-    last = reported[max(reported)] if reported else None
-    n = max(len(steps), 1)
-    total = counted.sum(axis=1) if len(counted) else np.zeros(0, np.int64)
-    budget = float(last.budget_bits_per_step) if last is not None else 0.0
-    histogram = Counter(int(b) // BITS_PER_PACKET for b in total)
+    coverage = read_coverage(contents.messages, key, torn=contents.truncated is not None)
+    count = Recount(key, coverage)
+    for i, m in enumerate(replay_order(contents.messages)):
+        count.add(i, m)
+    steps = sorted(set(count.reported) | set(count.meter.open))
+    mismatches, cut = classify(steps, count)
+    whole = [k for k in steps if k not in cut["steps"]]
+    span = rejections_in_span(count)
+    last = count.reported[max(count.reported)] if count.reported else None
     report = {
         "bag": str(bag),
+        "mac_checked": key is not None,
+        "key_source": key_source,
+        "bus_authenticated": bool(last.authenticated) if last is not None else None,
         "truncated": contents.truncated,
-        "truncated_steps": truncated_steps,
+        "began_after_start_of_episodes": sorted(count.began_late),
+        "ended_before_stop": coverage.ended_early,
+        "truncated_steps": len(cut["steps"]),
+        "truncated_at_start": cut["start"],
+        "truncated_at_end": cut["end"],
         "dropped_bytes": contents.dropped_bytes,
+        "damaged_chunks": [d.as_dict() for d in contents.damaged],
         "repaired": contents.repaired,
         "steps": len(steps),
-        "packets": int(per_limb.sum()),
-        "bits_per_step": float(total.sum() / n),
-        "bits_up_per_step": float(counted[:, 0].sum() / n) if len(counted) else 0.0,
-        "bits_down_per_step": float(counted[:, 1].sum() / n) if len(counted) else 0.0,
-        "fraction_of_full": float(total.sum() / n / FULL_BITS_PER_STEP),
-        "bits_per_step_per_limb": {
-            "ascending": (per_limb[0] * BITS_PER_PACKET / n).round(2).tolist(),
-            "descending": (per_limb[1] * BITS_PER_PACKET / n).round(2).tolist(),
-        },
-        "wire_bytes": int(sum(meter.stats(*k).wire_bytes[0] + meter.stats(*k).wire_bytes[1] for k in steps)),
-        "packets_per_step_histogram": {str(k): histogram[k] for k in sorted(histogram)},
-        "rejected": int(sum(meter.reasons.values())) + undecodable,
-        "reject_reasons": dict(meter.reasons) | ({"undecodable": undecodable} if undecodable else {}),
-        "budget_bits_per_step": budget,
-        "within_budget": bool(budget <= 0 or total.sum() / n <= budget),
-        "stats_messages": len(reported),
+        "whole_steps": len(whole),
+        "packets": int(count.per_limb.sum()),
+        **_per_step_figures([count.meter.stats(*k) for k in whole], last),
+        "wire_bytes": int(sum(sum(count.meter.stats(*k).wire_bytes) for k in steps)),
+        "rejected": count.rejected,
+        "reject_reasons": dict(count.meter.reasons),  # bytes that do not decode are among the malformed
+        "forged_slots": coverage.refused,
+        "stats_messages": len(count.reported),
         "stats_total_rejected": int(last.total_rejected) if last is not None else None,
-        "matches_bus_stats": not mismatches
-        and (last is None or int(last.total_rejected) == int(sum(meter.reasons.values())) + undecodable),
+        "rejected_in_stats_span": span[0] if span else None,
+        "stats_rejected_in_span": span[1] if span else None,
+        "matches_bus_stats": not mismatches and (span is None or span[0] == span[1]),
         "mismatches": mismatches[:20],
     }
     return report
+
+
+def classify(steps: list[Key], count: Recount) -> tuple[list[dict], dict]:
+    """The steps whose count differs from the bus's: real mismatches, and the ones a cut
+    recording explains ({"steps": those, "start": how many its start cut, "end": its end})."""
+    mismatches, cut = [], {"start": 0, "end": 0, "steps": set()}
+    for step in steps:
+        mine, theirs = count.meter.stats(*step), count.reported.get(step)
+        mismatch = _mismatch(step, mine, theirs)
+        if mismatch is None:
+            continue
+        ends = _cut_ends(step, mine, theirs, count)
+        if ends is None:
+            mismatches.append(mismatch)
+            continue
+        cut["steps"].add(step)
+        for end in ends:  # a step cut at both ends counts at both
+            cut[end] += 1
+    return mismatches, cut
+
+
+def choose_key(bag: str | pathlib.Path, key: bytes | None, source: str | None) -> tuple[bytes | None, str | None]:
+    """The key to check MACs with and where it came from (None, None: the MACs go unchecked)."""
+    if key is not None:
+        return key, source
+    if (found := auth.finished_run_key(bag)) is not None:
+        return found, str(pathlib.Path(bag) / auth.RUN_KEY_FILE)
+    if (found := auth.key_from_env()) is not None:
+        env = os.environ
+        return found, auth.KEY_ENV if env.get(auth.KEY_ENV) else f"{auth.KEY_FILE_ENV}={env[auth.KEY_FILE_ENV]}"
+    return None, None
+
+
+@dataclass
+class Coverage:
+    """Which part of the run a bag holds, as its genuine slots (and the recorder's acks) say."""
+
+    realtime: bool = False
+    began: set[int] = field(default_factory=set)  # episodes the recording heard begin
+    ended_early: bool = True  # no STOP (or a torn file): the recording may end before the run did
+    refused: int = 0  # slots that are not one BusSlot or whose MAC fails: evidence of nothing
+
+
+def read_coverage(messages: list[BagMessage], key: bytes | None, torn: bool = False) -> Coverage:
+    """The Coverage of a bag's messages (`torn`: of a file cut short). An episode's EPISODE_START
+    slot in the bag, or the recorder's ack of it (it acks once it hears every writer), means the
+    recording heard all of that episode; the STOP slot, that it lasted to the run's end. With
+    `key`, a slot or ack counts only if its MAC verifies, as the nodes take them
+    (node_common.subscribe_flat)."""
+    from flycns_msgs.msg import BusSlot, SlotAck
+
+    slots, acks, cov = wire.codec(BusSlot), wire.codec(SlotAck), Coverage()
+    for m in messages:
+        if m.topic in SLOT_TOPICS:
+            slot = _genuine(slots, m.data, key)
+            if slot is None:
+                cov.refused += 1
+                continue
+            cov.realtime |= slot.deadline.sec > 0
+            if slot.phase == BusSlot.PHASE_EPISODE_START:
+                cov.began.add(int(slot.episode))
+            elif slot.phase == BusSlot.PHASE_STOP:
+                cov.ended_early = False
+        elif m.topic == ACK_TOPIC:
+            ack = _genuine(acks, m.data, key)
+            if ack is not None and ack.role == SlotAck.ROLE_RECORDER and ack.phase == BusSlot.PHASE_EPISODE_START:
+                cov.began.add(int(ack.episode))
+    cov.ended_early |= torn
+    return cov
+
+
+def replay_order(messages: list[BagMessage]) -> list[BagMessage]:
+    """The messages the recount reads (packets, acks, stats) in the order the bus most likely
+    got them: each topic's as they reached the recorder (one writer, reliable: as they were
+    sent), the topics merged by their senders' stamps. The recorder's own order across topics is
+    not the bus's: one that lags, as one joining a running graph does while it starts, drains
+    each topic's queue in turn (stats of later steps then come before packets of earlier ones).
+    The stamps are on one clock on one host; across hosts, theirs must agree to well under a
+    control step."""
+    by_topic: dict[str, list[BagMessage]] = {}
+    for m in messages:
+        if m.topic in PACKET_CHANNELS or m.topic in (ACK_TOPIC, STATS_TOPIC):
+            by_topic.setdefault(m.topic, []).append(m)
+    # heapq.merge takes the earliest of the topics' next messages, so a message out of stamp
+    # order on its topic (held by a faulty link, or forged) moves no other.
+    return list(heapq.merge(*by_topic.values(), key=_sent_ns))
+
+
+def _sent_ns(m: BagMessage) -> int:
+    """When a message was sent: its header stamp (bytes 4-12 of the CDR of every message this
+    audit reads), capped at when the recorder logged it (nothing arrives before it is sent);
+    unstamped, when it was logged."""
+    if len(m.data) < 12:
+        return m.log_time_ns
+    sec, nanosec = struct.unpack_from("<iI", m.data, 4)
+    stamp = sec * 1_000_000_000 + nanosec
+    return min(stamp, m.log_time_ns) if stamp > 0 else m.log_time_ns
+
+
+def _genuine(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> Any:
+    """The control message in `raw` if it is well formed and, with `key`, its MAC verifies."""
+    try:
+        end = codec.check_frame(raw)
+    except wire.WireError:
+        return None
+    if key is not None and not auth.verify_raw(codec, raw, key):
+        return None
+    return codec.deserialize(raw, end)
+
+
+class Recount:
+    """The bag's messages recounted in replay order, as the bus metered them when they crossed DDS."""
+
+    def __init__(self, key: bytes | None, coverage: Coverage) -> None:
+        from flycns_msgs.msg import BusPacket, SlotAck
+
+        self.key, self.coverage = key, coverage
+        self.packets, self.acks = wire.codec(BusPacket), wire.codec(SlotAck)
+        self.meter = BusMeter(self.packets, key)
+        self.reported: dict[Key, BusStats] = {}
+        self.stats_at: list[tuple[int, BusStats]] = []  # (index in the replay, stats) in order
+        self.rejected_at: list[int] = []  # index in the replay of each refused packet
+        self.per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
+        self.episodes: set[int] = set()
+        self.current: dict[int, int] = {}  # episode -> the current step as the bus knew it
+        self.sensed: dict[int, int] = {}  # episode -> the sim's last reported step
+        self.first_packet: dict[Channel, Key] = {}  # first and last (episode, step) recorded per channel
+        self.last_packet: dict[Channel, Key] = {}
+
+    @property
+    def rejected(self) -> int:
+        return len(self.rejected_at)
+
+    @cached_property
+    def began_late(self) -> set[int]:
+        """The episodes the bag holds packets or stats of but did not hear begin (read once
+        every message is added)."""
+        return (self.episodes | {k[0] for k in self.reported}) - self.coverage.began
+
+    def add(self, i: int, m: BagMessage) -> None:
+        from rclpy.serialization import deserialize_message
+
+        from flycns_msgs.msg import BusSlot, BusStats, SlotAck
+
+        if (where := PACKET_CHANNELS.get(m.topic)) is not None:
+            self._packet(i, m.data, where)
+        elif m.topic == ACK_TOPIC:
+            ack = _genuine(self.acks, m.data, self.key)  # the bus takes only these
+            if ack is not None and ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
+                episode = int(ack.episode)
+                self.sensed[episode] = max(self.sensed.get(episode, 0), int(ack.step))
+                if self.coverage.realtime:
+                    self.current[episode] = self.sensed[episode]
+        elif m.topic == STATS_TOPIC:
+            stats = deserialize_message(m.data, BusStats)
+            self.reported[(int(stats.episode), int(stats.step))] = stats
+            self.stats_at.append((i, stats))
+            if not self.coverage.realtime:
+                self.current[int(stats.episode)] = int(stats.step) + 1
+
+    def _packet(self, i: int, raw: bytes, where: tuple[Any, int]) -> None:
+        try:
+            claimed = self.packets.deserialize(raw)
+        except wire.WireError:  # the meter counts it as malformed, once, as the bus did
+            claimed = None
+        episode = None if claimed is None else int(claimed.episode)
+        if episode is not None and episode not in self.episodes:  # as the bus does at each episode start
+            self.episodes.add(episode)
+            self.meter.new_episode()
+        _, rejection = self.meter.packet(raw, where[0], where[1], self._window(episode))
+        if claimed is not None:
+            # Counted or refused (a forged MAC included), it came in: its topic was not cut before
+            # or after the step it names. A forger's step numbers only narrow what a cut explains.
+            channel, at = (int(where[0]), where[1]), (episode, int(claimed.step))
+            self.first_packet[channel] = min(self.first_packet.get(channel, at), at)
+            self.last_packet[channel] = max(self.last_packet.get(channel, at), at)
+        if rejection is None:
+            self.per_limb[int(where[0]), where[1]] += 1
+        else:
+            self.rejected_at.append(i)
+
+    def _window(self, episode: int | None) -> Window:
+        """The bus's window (schedule.BusSchedule.window), rebuilt from what the bag holds. The
+        bus starts an episode at step 0; of an episode the recording joined late, the sim's step
+        is unknown until its first report is in, and so is how far ahead a packet may be."""
+        now = self.current.get(episode)
+        sensed = self.sensed.get(episode, 0 if episode in self.coverage.began else None)
+        return Window(None, None if now is None else now - 1, None if sensed is None else sensed + FUTURE_STEPS)
 
 
 def _mismatch(key: tuple[int, int], mine: StepStats, theirs: BusStats | None) -> dict | None:
@@ -142,16 +294,32 @@ def _mismatch(key: tuple[int, int], mine: StepStats, theirs: BusStats | None) ->
             "bag_wire_bytes": mine.wire_bytes, "stats_wire_bytes": theirs_wire}
 
 
-def _cut_short(key: tuple[int, int], mine: StepStats, theirs: BusStats | None, last_stats: tuple[int, int] | None,
-               last_packet: dict[tuple[int, int], tuple[int, int]]) -> bool:
-    """Whether the end of a cut recording explains a step's disagreement.
+def _cut_ends(key: Key, mine: StepStats, theirs: BusStats | None, count: Recount) -> set[str] | None:
+    """Which ends of a cut recording ("start", "end") explain a step's disagreement; None if
+    they do not (a real mismatch).
 
-    Each topic reaches the recorder in order (one writer, reliable), so a cut loses a suffix of
-    every topic: the /bus/stats of the steps after the last one recorded, and the packets on a
-    topic after its last recorded one. Anything else (a packet the bus did not count, a lost
-    packet with later ones on its topic, other wire bytes for the same packets) is a real mismatch."""
+    Each topic reaches the recorder in order (one writer, reliable), so a recording that began
+    late lacks a prefix of every topic, and one that ended early a suffix: the /bus/stats of the
+    steps before the first (after the last) one recorded, and the packets on a topic before its
+    first (after its last) recorded one. Anything else (a packet the bus did not count, a lost
+    packet with earlier and later ones on its topic, other wire bytes for the same packets) is a
+    real mismatch; so is anything missing from an episode the recording heard begin, at its start."""
+    start = key[0] in count.began_late
+    end = count.coverage.ended_early
+    ends: set[str] = set()
+
+    def explained(before_first: bool, after_last: bool) -> bool:
+        if start and before_first:
+            ends.add("start")
+        elif end and after_last:
+            ends.add("end")
+        else:
+            return False
+        return True
+
     if theirs is None:
-        return last_stats is None or key > last_stats
+        stats = count.reported
+        return ends if explained(not stats or key < min(stats), not stats or key > max(stats)) else None
     masks = (theirs.ascending_sent_mask_limbs, theirs.descending_sent_mask_limbs)
     wire_bytes = (int(theirs.ascending_wire_bytes), int(theirs.descending_wire_bytes))
     for d in (0, 1):
@@ -159,22 +327,103 @@ def _cut_short(key: tuple[int, int], mine: StepStats, theirs: BusStats | None, l
         got = {i for i in range(NUM_LIMBS) if mine.sent_mask[d] >> i & 1}
         bytes_fit = mine.wire_bytes[d] == wire_bytes[d] if got == sent else mine.wire_bytes[d] < wire_bytes[d]
         if not got <= sent or not bytes_fit:
-            return False
-        if any(last_packet.get((d, i), (-1, -1)) > key for i in sent - got):
-            return False
-    return True
+            return None
+        for i in sent - got:
+            first, last = count.first_packet.get((d, i)), count.last_packet.get((d, i))
+            if not explained(first is None or first > key, last is None or last < key):
+                return None
+    return ends
+
+
+def rejections_in_span(count: Recount) -> tuple[int, int] | None:
+    """(refused packets the bag holds, rejections the bus reported) over the span of /bus/stats
+    the bag holds; None without any. The bus bills each refusal to a step it has not yet closed,
+    so the ones its stats report are those it received up to its last recorded stats and, of a
+    recording that began late, after its first (whose total counts refusals the recording never
+    saw: the bus's totals run from its start). The recorder hears each in about that order."""
+    if not count.stats_at:
+        return None
+    (first_at, first), (last_at, last) = count.stats_at[0], count.stats_at[-1]
+    began_late = int(first.episode) in count.began_late
+    bag = sum(1 for i in count.rejected_at if (not began_late or i > first_at) and i < last_at)
+    bus = int(last.total_rejected) - int(first.total_rejected) + (0 if began_late else int(first.rejected_packets))
+    return bag, bus
+
+
+def _per_step_figures(steps: list[StepStats], last: BusStats | None) -> dict:
+    """Bits per step (in all, per direction, per limb), their histogram and the budget check,
+    over the steps the bag holds whole."""
+    n = max(len(steps), 1)
+    bits = np.array([s.bits for s in steps], dtype=np.int64).reshape(-1, 2)
+    total = bits.sum(axis=1)
+    sent = np.array([[[s.sent_mask[d] >> i & 1 for i in range(NUM_LIMBS)] for d in (0, 1)] for s in steps],
+                    dtype=np.int64).reshape(-1, 2, NUM_LIMBS).sum(axis=0)
+    budget = float(last.budget_bits_per_step) if last is not None else 0.0
+    histogram = Counter(int(b) // BITS_PER_PACKET for b in total)
+    return {
+        "bits_per_step": float(total.sum() / n),
+        "bits_up_per_step": float(bits[:, 0].sum() / n),
+        "bits_down_per_step": float(bits[:, 1].sum() / n),
+        "fraction_of_full": float(total.sum() / n / FULL_BITS_PER_STEP),
+        "bits_per_step_per_limb": {
+            "ascending": (sent[0] * BITS_PER_PACKET / n).round(2).tolist(),
+            "descending": (sent[1] * BITS_PER_PACKET / n).round(2).tolist(),
+        },
+        "packets_per_step_histogram": {str(k): histogram[k] for k in sorted(histogram)},
+        "budget_bits_per_step": budget,
+        "within_budget": bool(budget <= 0 or total.sum() / n <= budget),
+    }
+
+
+def _key_file(value: str) -> tuple[bytes, str]:
+    try:
+        return auth.parse_key(pathlib.Path(value).read_text(), value), value
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{value}: {exc.strerror}") from None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--key-file", type=_key_file, default=(None, None),
+                    help="the run's bus key (hex) to check MACs with; default: BAG/bus.key, else "
+                         "FLYCNS_BUS_KEY(_FILE)")
+
+
+def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
+    """What a person needs to know beside the JSON: whether MACs were checked, and what part
+    of the run the bag holds."""
+    if report["mac_checked"]:
+        lines = [f"MACs checked with the key from {report['key_source']}"]
+    else:
+        why = " (the bus checked MACs: this audit cannot)" if report["bus_authenticated"] else ""
+        lines = [f"warning: MACs NOT checked{why}: no key given (--key-file), none in {bag}/{auth.RUN_KEY_FILE}, "
+                 f"none in {auth.KEY_ENV} or {auth.KEY_FILE_ENV}; a forged packet counts as genuine"]
+    if report["truncated"]:
+        how = "" if report["repaired"] else f" (read as it is; scripts/record --repair {bag} makes the file complete)"
+        lines.append(f"warning: the recording is truncated ({report['truncated']}){how}")
+    for d in report["damaged_chunks"]:
+        lines.append(f"warning: {d['file']}: the chunk at byte {d['offset']} ({d['bytes']} bytes) {d['why']}: "
+                     "its messages are missing from this audit")
+    cut = []
+    if report["began_after_start_of_episodes"]:
+        cut.append(f"began after episode {', '.join(map(str, report['began_after_start_of_episodes']))} started")
+    if report["ended_before_stop"]:
+        cut.append("ended before the bus's STOP")
+    if cut:
+        lines.append(f"the recording {' and '.join(cut)}: {report['truncated_steps']} steps cut short by it "
+                     f"({report['truncated_at_start']} at its start, {report['truncated_at_end']} at its end) "
+                     "count as truncated, not as mismatches, and are left out of the per-step figures")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
-    done = bag_command("audit", __doc__, audit, argv)
+    done = bag_command("audit", __doc__, lambda bag, args: audit(bag, *args.key_file), argv, _options)
     if done is None:
         return 2
     bag, report = done
-    if report["truncated"]:
-        how = "" if report["repaired"] else f" (read as it is; scripts/record --repair {bag} makes the file complete)"
-        print(f"[audit] warning: the recording is truncated ({report['truncated']}){how}; "
-              f"{report['truncated_steps']} steps cut short by its end counted as truncated, not as mismatches",
-              file=sys.stderr)
+    for line in summary_lines(report, bag):
+        print(f"[audit] {line}", file=sys.stderr)
     return 0 if report["matches_bus_stats"] else 1
 
 

@@ -501,24 +501,27 @@ def _topics(scan: McapScan) -> list[_Topic]:
     return topics
 
 
-def bag_command(prog: str, description: str | None, run: Callable[[pathlib.Path], dict],
-                argv: list[str] | None) -> tuple[pathlib.Path, dict] | None:
-    """The shell of a command on one bag folder: parse it, run, print the JSON report; None (the
-    reason said on stderr) when the folder is not a readable bag."""
+def bag_command(prog: str, description: str | None, run: Callable[[pathlib.Path, argparse.Namespace], dict],
+                argv: list[str] | None,
+                options: Callable[[argparse.ArgumentParser], None] | None = None) -> tuple[pathlib.Path, dict] | None:
+    """The shell of a command on one bag folder (and the `options` it adds): parse it, run,
+    print the JSON report; None (the reason said on stderr) when the folder is not a readable bag."""
     ap = argparse.ArgumentParser(prog=prog, description=description)
     ap.add_argument("bag", type=pathlib.Path, help="bag folder (metadata.yaml + .mcap)")
-    bag = ap.parse_args(argv).bag
+    if options is not None:
+        options(ap)
+    args = ap.parse_args(argv)
     try:
-        report = run(bag)
+        report = run(args.bag, args)
     except BagError as exc:
         print(f"[{prog}] {exc}", file=sys.stderr)
         return None
     print(json.dumps(report, indent=1))
-    return bag, report
+    return args.bag, report
 
 
 def main(argv: list[str] | None = None) -> int:
-    done = bag_command("record --repair", repair.__doc__, repair, argv)
+    done = bag_command("record --repair", repair.__doc__, lambda bag, _: repair(bag), argv)
     if done is None:
         return 2
     bag, report = done
