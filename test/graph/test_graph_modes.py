@@ -12,7 +12,8 @@ import rclpy
 from geometry_msgs.msg import Twist
 from rclpy.executors import SingleThreadedExecutor
 
-from conftest import policy_dir
+from conftest import after_step_0, policy_dir
+from flycns_bridge import auth
 from flycns_bridge.audit import audit
 from flycns_bridge.audit import main as audit_main
 from flycns_bridge.bag import read_messages, repair
@@ -125,22 +126,26 @@ def _read_with_mcap(bag: pathlib.Path) -> list[tuple[str, bytes]]:
         return [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
 
 
-def test_scripts_record_joins_a_running_graph_and_closes_its_bag_at_the_end(tmp_path):
-    """scripts/record started a few seconds into a run (usually after the episode began, so it
-    hears no EPISODE_START) follows the graph's bus and exits on its STOP with a complete bag."""
+def test_scripts_record_joins_a_running_graph_and_its_bag_audits_as_begun_late(tmp_path, monkeypatch):
+    """scripts/record started after the episode began (it hears no EPISODE_START) follows the
+    graph's bus, exits on its STOP with a complete bag, and, given the run's key file as the
+    graph was, acts on genuine slots and audits (exit 0): what the late start cut from its first
+    steps counts as truncated, rejections compare over the span it holds, MACs are checked."""
     bag, recorder = tmp_path / "bag", []
     script = pathlib.Path(__file__).resolve().parents[2] / "scripts" / "record"
+    key_file = tmp_path / "bus.key"
+    key_file.write_text(auth.new_key().hex())
+    monkeypatch.setenv(auth.KEY_FILE_ENV, str(key_file))  # the graph's key: the launcher takes it
+    monkeypatch.delenv(auth.KEY_ENV, raising=False)
+    env = {k: v for k, v in os.environ.items() if k != auth.KEY_FILE_ENV}  # the recorder's only by --key-file
 
     def start_recorder(procs):
-        def later():
-            time.sleep(6.0)
-            recorder.append(subprocess.Popen(["bash", str(script), str(bag)], stdout=subprocess.DEVNULL,
-                                             stderr=subprocess.STDOUT))
-        threading.Thread(target=later, daemon=True).start()
+        recorder.append(subprocess.Popen(["bash", str(script), str(bag), "--key-file", str(key_file)], env=env,
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
 
     try:
         run(GraphConfig(policy=policy_dir("full"), out=tmp_path / "run", steps=3000, timeout=120),
-            on_start=start_recorder)
+            on_start=lambda procs: after_step_0(procs, 1.0, start_recorder))
         assert recorder and recorder[0].wait(timeout=30) == 0  # it stopped by itself, without a signal
     finally:
         for p in recorder:
@@ -149,6 +154,12 @@ def test_scripts_record_joins_a_running_graph_and_closes_its_bag_at_the_end(tmp_
     assert contents.truncated is None
     topics = {m.topic for m in contents.messages}
     assert {"/limb_2/ascending", "/limb_2/descending", "/bus/slot"} <= topics
+    assert audit_main([str(bag), "--key-file", str(key_file)]) == 0
+    report = audit(bag, auth.parse_key(key_file.read_text(), str(key_file)))
+    assert report["mac_checked"] and report["matches_bus_stats"], report["mismatches"]
+    assert report["began_after_start_of_episodes"] == [0] and not report["ended_before_stop"]
+    assert report["truncated_at_end"] == 0 and report["whole_steps"] > 100
+    assert report["forged_slots"] == 0 and report["rejected"] == 0
 
 
 def test_rt_priority_puts_every_node_under_sched_fifo_or_refuses_before_starting(tmp_path):

@@ -4,6 +4,10 @@ Raw subscriptions hand over the CDR bytes as they crossed DDS, and those bytes g
 unchanged. The recorder joins the bus handshake (it acks EPISODE_START once all its readers are
 matched), so a run does not start before it can hear everything. SIGINT or the bus's STOP slot
 closes the bag cleanly; if the process is killed instead, every flushed chunk stays readable.
+The slots it acts on pass the same checks as every node's (node_common.Wiring.subscribe: one
+BusSlot, and its MAC under the run's key from FLYCNS_BUS_KEY(_FILE)), so a forged STOP is
+recorded, as everything on the topic is, but does not close the bag. Without the key it warns
+at start, and any STOP closes it.
 """
 from __future__ import annotations
 
@@ -35,8 +39,8 @@ class RecorderNode(Node):
             depth = wiring.qos(topic.name).depth
             self.bag.add_topic(topic.name, topic.type, qos_yaml(spec.reliable, depth))
             wiring.subscribe(topic.name, lambda raw, t=topic.name: self.bag.write(t, raw, time.time_ns()), raw=True)
-        self.create_subscription(BusSlot, topics.SLOT_TOPIC, self.on_slot, wiring.qos(topics.SLOT_TOPIC))
         self.bus = BusReporter(wiring, SlotAck.ROLE_RECORDER, joins_late=not self.handshake)
+        wiring.subscribe(topics.SLOT_TOPIC, self.on_slot, self.bus.reject)
         self.create_timer(FLUSH_PERIOD_S, self.bag.flush)
         self.finished = False
         self.get_logger().info(f"recording {len(topics.recorded(wiring.recorder))} topics into {self.bag.folder}")
