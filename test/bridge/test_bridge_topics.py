@@ -60,3 +60,19 @@ def test_every_packet_topic_names_its_channel():
     for topic, (direction, limb) in topics.PACKET_CHANNELS.items():
         assert topics.packet_topic(direction, limb) == topic
     assert len(topics.PACKET_CHANNELS) == 2 * NUM_LIMBS
+
+
+def test_a_node_gone_from_a_running_graph_drops_out_of_the_counts():
+    # A dead bus recorder: the limbs' packets and every ack are then read by one node fewer.
+    assert readers("/limb_2/ascending", "modular", "bus", absent=frozenset({"recorder"})) == 2
+    assert readers(topics.ACK_TOPIC, "modular", "bus", absent=frozenset({"recorder"})) == 1
+    assert writers(topics.ACK_TOPIC, "modular", "bus", absent=frozenset({"recorder"})) == 6
+    # A dead limb in realtime: the sim's state for it has no reader left but an all-topics recorder.
+    assert readers("/limb_1/state", "modular", "all", absent=frozenset({"limb_1"})) == 1
+    assert writers("/limb_1/ascending", "modular", absent=frozenset({"limb_1"})) == 0
+    assert readers("/limb_2/state", "modular", "all", absent=frozenset({"limb_1"})) == 2  # the others stay
+
+
+def test_the_table_names_every_node_of_a_graph():
+    assert topics.table_nodes("modular", "bus") == {"bus", "sim", *topics.LIMBS, "coordinator", "recorder"}
+    assert topics.table_nodes("central") == {"bus", "sim", "central"}

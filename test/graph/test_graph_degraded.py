@@ -1,6 +1,8 @@
 """Degraded modes of a realtime graph, as a real robot bus degrades: a silent coordinator leaves
 the limbs on their caches, a silent limb leaves the sim holding that leg's last command, and a
-killed node started again with scripts/start_node rejoins at the next episode."""
+killed node started again with scripts/start_node rejoins at the next episode; and in any
+timing, a dead recorder leaves the next episodes to run without it."""
+import signal
 import subprocess
 import time
 
@@ -52,3 +54,30 @@ def test_a_killed_limb_started_again_rejoins_at_the_next_episode(tmp_path):
     assert first[-50:].sum() == 0  # silent after the kill
     # FULL sends every step: the restarted limb is back on the bus (a loaded machine misses a few deadlines)
     assert second.mean() > 0.5
+
+
+def _stop(name: str, signum: int):
+    return lambda procs: next(p for p in procs if p.name == name).popen.send_signal(signum)
+
+
+# SIGTERM: the node exits and leaves the ROS graph at once, as one that fails does (disk full); a
+# SIGKILLed one stays listed, its endpoints too, until its DDS lease runs out, then leaves alike.
+def test_a_recorder_that_dies_in_the_first_episode_leaves_the_second_to_run_without_it(tmp_path):
+    cfg = GraphConfig(policy=policy_dir("full"), out=tmp_path / "run", commands="scripted", episodes="0-1",
+                      steps=400, record=tmp_path / "bag", timeout=120)
+    summary = run(cfg, on_start=lambda procs: after_step_0(procs, 1.0, _stop("recorder", signal.SIGTERM)))
+    assert summary["ended"] == "completed" and summary["episodes"] == [0, 1] and summary["steps"] == 800
+    assert [d["node"] for d in summary["degraded"]] == ["recorder"]
+    assert any("['recorder'] did not answer episode 1's start" in e for e in summary["bus_events"])
+
+
+def test_a_limb_that_dies_in_the_first_realtime_episode_leaves_the_second_to_run_without_it(tmp_path):
+    cfg = GraphConfig(policy=policy_dir("full"), out=tmp_path, timing="realtime", commands="scripted",
+                      episodes="0-1", steps=300, timeout=120)
+    summary = run(cfg, on_start=lambda procs: after_step_0(procs, 2.0, _stop("limb_1", signal.SIGTERM)))
+    assert summary["ended"] == "completed" and summary["episodes"] == [0, 1]
+    assert [d["node"] for d in summary["degraded"]] == ["limb_1"]
+    stats = np.load(tmp_path / "bus_stats.npz")
+    up_1 = (stats["sent_mask"][:, 0] >> 1) & 1
+    assert up_1[stats["episode"] == 1].sum() == 0  # the second episode ran without it
+    assert (stats["episode"] == 1).sum() == 300

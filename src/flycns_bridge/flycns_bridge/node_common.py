@@ -222,6 +222,7 @@ class Wiring:
         self.key = bus_key(node)
         self._writes: list[tuple[Any, str]] = []
         self._reads: list[tuple[Any, str]] = []
+        self._was_ready = False  # before the first start every node of the table is waited for
 
     def profile(self, topic: str) -> qos_names.ProfileSpec:
         # Slots, acks and statistics must never be lost, whatever the data topics use.
@@ -264,10 +265,26 @@ class Wiring:
         self.log.warn("malformed", why)
 
     def ready(self) -> bool:
-        """Every reader of this node's topics has matched, and every writer of the ones it reads."""
+        """Every reader of this node's topics has matched, and every writer of the ones it reads.
+
+        Once that has held, a node that has since left the ROS graph (a dead recorder, or in
+        realtime a dead limb or coordinator: the bus runs the next episode without them) is no
+        longer waited for, else no survivor would answer the next episode's start. A killed node
+        whose DDS lease has not yet run out is still listed, and so are its endpoints."""
+        if self._matched(frozenset()):
+            self._was_ready = True
+            return True
+        return self._was_ready and self._matched(self._gone())
+
+    def _matched(self, absent: frozenset[str]) -> bool:
         a, r = self.architecture, self.recorder
-        return (all(pub.get_subscription_count() >= topics.readers(t, a, r) for pub, t in self._writes)
-                and all(sub.get_publisher_count() >= topics.writers(t, a, r) for sub, t in self._reads))
+        return (all(pub.get_subscription_count() >= topics.readers(t, a, r, absent) for pub, t in self._writes)
+                and all(sub.get_publisher_count() >= topics.writers(t, a, r, absent) for sub, t in self._reads))
+
+    def _gone(self) -> frozenset[str]:
+        """The table's nodes of this graph that the ROS graph no longer lists."""
+        listed = set(self.node.get_node_names())
+        return frozenset(topics.table_nodes(self.architecture, self.recorder) - listed - {self.name})
 
     def when_ready(self, callback: Callable[[], None]) -> None:
         when_ready(self.node, self.ready, callback)

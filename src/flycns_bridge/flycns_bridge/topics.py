@@ -130,23 +130,29 @@ def recorded(recorder: str) -> tuple[Topic, ...]:
     return tuple(t for t in TOPICS if recorder == "all" or t.kind in BUS_KINDS)
 
 
-def _present(architecture: str, recorder: str) -> set[str]:
+def _present(architecture: str, recorder: str, absent: frozenset[str] = frozenset()) -> set[str]:
     _check_scope(recorder)
-    return {"bus", *graph_nodes(architecture), *(("recorder",) if recorder != "none" else ())}
+    return {"bus", *graph_nodes(architecture), *(("recorder",) if recorder != "none" else ())} - absent
 
 
-def readers(topic: str, architecture: str, recorder: str = "none") -> int:
-    """How many of the graph's nodes read `topic`, a recorder of scope `recorder` included."""
+def readers(topic: str, architecture: str, recorder: str = "none", absent: frozenset[str] = frozenset()) -> int:
+    """How many of the graph's nodes read `topic`, a recorder of scope `recorder` included;
+    the nodes named in `absent` (gone from a running graph) drop out."""
     t = BY_NAME[topic]
-    present = _present(architecture, recorder)
+    present = _present(architecture, recorder, absent)
     count = sum(name in present for name in t.readers)
-    return count + int(t in recorded(recorder))
+    return count + int("recorder" in present and t in recorded(recorder))
 
 
-def writers(topic: str, architecture: str, recorder: str = "none") -> int:
-    """How many of the graph's nodes write `topic`."""
-    present = _present(architecture, recorder)
+def writers(topic: str, architecture: str, recorder: str = "none", absent: frozenset[str] = frozenset()) -> int:
+    """How many of the graph's nodes write `topic`, less those named in `absent`."""
+    present = _present(architecture, recorder, absent)
     return sum(name in present for name in BY_NAME[topic].writers)
+
+
+def table_nodes(architecture: str, recorder: str = "none") -> set[str]:
+    """Every node the table names for a graph of `architecture` (a recorder of scope `recorder`)."""
+    return _present(architecture, recorder)
 
 
 def written_by(node: str) -> set[str]:
