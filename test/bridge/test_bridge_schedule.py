@@ -13,6 +13,7 @@ from flycns_bridge.schedule import (
     StartTicks,
     StopRun,
     WakeTicks,
+    parse_episodes,
 )
 
 MODULAR = {"sim", "coordinator", *(f"limb_{i}" for i in range(NUM_LIMBS))}
@@ -184,3 +185,10 @@ def test_a_lockstep_run_without_progress_stops_with_whose_report_it_waits_for():
     _sense(s, 0, now=0.0)
     (stop,) = s.watchdog(11.0, handshake_timeout=10.0, step_timeout=10.0)
     assert isinstance(stop, StopRun) and "limb_0 ascend of step 0" in stop.error
+
+
+@pytest.mark.parametrize("text, match", [("abc", "neither an episode id nor a range"), ("-1", "neither"),
+                                         ("0,7-3", "runs backwards"), ("", "no episodes")])
+def test_episode_ids_that_are_not_ids_or_ranges_are_refused_with_the_part_named(text, match):
+    with pytest.raises(ValueError, match=match):
+        parse_episodes(text)

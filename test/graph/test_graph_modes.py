@@ -110,6 +110,17 @@ def test_a_killed_recorder_leaves_a_bag_that_audits_as_truncated_and_repairs(tmp
         {k: before[k] for k in ("steps", "packets", "truncated_steps", "mismatches")}
 
 
+def test_a_recorder_that_cannot_start_ends_the_run_with_the_end_of_its_log(tmp_path):
+    """A recorder that dies before the first step (here: no bag folder given) would leave the
+    first episode waiting for it until --timeout: the run ends at once, quoting its log."""
+    cfg = GraphConfig(policy=policy_dir("full"), out=tmp_path / "run", steps=100, record=tmp_path / "bag",
+                      extra_params={"recorder": {"bag": ""}}, timeout=120)
+    started = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"(?s)node recorder died \(exit 2\).*parameter 'bag'"):
+        run(cfg)
+    assert time.monotonic() - started < 60
+
+
 def _read_with_rosbags(bag: pathlib.Path) -> list[tuple[str, bytes]]:
     from rosbags.rosbag2 import Reader
 

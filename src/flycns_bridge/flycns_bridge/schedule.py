@@ -93,7 +93,14 @@ def parse_episodes(text: str) -> list[int]:
     out: list[int] = []
     for part in filter(None, (p.strip() for p in str(text).split(","))):
         lo, sep, hi = part.partition("-")
-        out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+        where = "" if part == str(text).strip() else f" in {text!r}"
+        try:
+            ids = range(int(lo), int(hi) + 1) if sep else [int(lo)]
+        except ValueError:
+            raise ValueError(f"{part!r}{where} is neither an episode id nor a range lo-hi") from None
+        if not ids:  # "7-0" would otherwise drop out of "0,7-0" unnoticed
+            raise ValueError(f"range {part!r}{where} runs backwards")
+        out.extend(ids)
     if not out:
         raise ValueError(f"no episodes in {text!r}")
     if len(set(out)) != len(out):  # nodes tell episodes apart by id (and a rerun would be identical)

@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -27,6 +26,7 @@ from flycns_bridge.files import atomic_write
 from flycns_bridge.link_faults import parse_link_faults
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
 from flycns_bridge.policy import load_policy
+from flycns_bridge.schedule import parse_episodes
 
 # package, executable: what `ros2 run` would start.
 EXECUTABLES = {
@@ -121,6 +121,59 @@ def cpu_ms_per_step(procs: list[Proc], close_times: np.ndarray) -> dict:
     return out
 
 
+TIMINGS = ("lockstep", "realtime")
+COMMAND_SOURCES = ("official", "scripted", "cmd_vel")
+
+
+def check_config(cfg: GraphConfig) -> None:
+    """Raise ValueError naming the option, before anything starts: a value the nodes would only
+    refuse once seven processes are up (or that would stall the run until --timeout)."""
+    if cfg.timing not in TIMINGS:
+        raise ValueError(f"--timing {cfg.timing!r} is not one of {TIMINGS}")
+    if cfg.commands not in COMMAND_SOURCES:
+        raise ValueError(f"--commands {cfg.commands!r} is not one of {COMMAND_SOURCES}")
+    try:
+        parse_episodes(cfg.episodes)
+    except ValueError as exc:
+        raise ValueError(f"--episodes: {exc} (ids like 0-7, 3 or 0,2,5)") from None
+    for option, value, ok, need in (("--steps", cfg.steps, cfg.steps >= 1, "at least 1"),
+                                    ("--timeout", cfg.timeout, cfg.timeout > 0, "positive"),
+                                    ("--hard-cap-bits", cfg.hard_cap_bits, cfg.hard_cap_bits >= 0, "0 (off) or more")):
+        if not ok:
+            raise ValueError(f"{option} {value}: must be {need}")
+    qos_names.parse_profile(cfg.qos)
+    qos_names.parse_overrides(cfg.qos_overrides)
+    _check_bus_params(cfg.extra_params.get("bus", {}))
+    if cfg.record is not None:
+        check_bag_folder(cfg.record, cfg.out)
+
+
+def _check_bus_params(params: dict[str, str]) -> None:
+    """The bus's realtime parameters, if given: a rate of 0 would divide by zero in the bus."""
+    try:
+        rate = float(params.get("rate_hz", 50.0))
+        descend, act = float(params.get("descend_offset", 0.3)), float(params.get("act_offset", 0.6))
+    except ValueError as exc:
+        raise ValueError(f"bus parameters {params}: {exc}") from None
+    if not rate > 0:
+        raise ValueError(f"bus rate_hz {rate}: must be positive")
+    if not 0 < descend < act < 1:
+        raise ValueError(f"bus descend_offset {descend}, act_offset {act}: "
+                         "need 0 < descend < act < 1 (fractions of the period)")
+
+
+def check_bag_folder(record: pathlib.Path, out: pathlib.Path) -> None:
+    """Refuse a bag folder the recorder would refuse (it writes only a new or empty folder), or
+    one the launcher itself fills before the recorder starts (the run folder or one above it)."""
+    if record.exists() and not record.is_dir():
+        raise ValueError(f"--record {record}: exists and is not a folder")
+    if record.is_dir() and any(record.iterdir()):
+        raise ValueError(f"--record {record}: exists and is not empty; the recorder never overwrites a bag "
+                         "(give a new folder, or remove this one)")
+    if out.resolve().is_relative_to(record.resolve()):
+        raise ValueError(f"--record {record}: the run folder {out} would be inside the bag; give another folder")
+
+
 def _ros_args(node_name: str, params: dict[str, object]) -> list[str]:
     args = ["--ros-args", "-r", f"__node:={node_name}"]
     for key, value in params.items():
@@ -190,6 +243,10 @@ def throttle_env(cfg: GraphConfig, name: str, params: dict[str, object]) -> dict
 
 
 def start(cfg: GraphConfig) -> list[Proc]:
+    """Start every node of the graph; a bad configuration raises before any process starts."""
+    check_config(cfg)
+    # Every executable is found first: a missing one must not leave the others running.
+    plan = [(name, find_executable(*EXECUTABLES[role]), params) for name, role, params in node_specs(cfg)]
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "logs").mkdir(exist_ok=True)
     for stale in ("sim_result.json", "sim_trace.npz", "bus_stats.npz", auth.RUN_KEY_FILE):
@@ -197,8 +254,7 @@ def start(cfg: GraphConfig) -> list[Proc]:
     # A key given to this process (a graph spanning hosts) is the run's; else a fresh one.
     cfg.key = (auth.key_from_env() or auth.new_key()) if cfg.authenticate else None
     procs = []
-    for name, role, params in node_specs(cfg):
-        exe = find_executable(*EXECUTABLES[role])
+    for name, exe, params in plan:
         log = cfg.out / "logs" / f"{name}.log"
         with open(log, "wb") as f:
             # `ip netns exec` execs the node in place, so the pid is still the node's.
@@ -290,18 +346,19 @@ class RunFailed(RuntimeError):
 
 
 def _goes_on_without(cfg: GraphConfig, name: str, bus_log: pathlib.Path) -> bool:
-    """Whether the graph goes on without node `name`: an observer always; in realtime, a limb or
-    the coordinator once the run is under way (one that dies at start is a broken graph)."""
-    if name in PASSIVE_NODES:
-        return True
-    return cfg.timing == "realtime" and name in DEGRADABLE_NODES and "step 0 begins" in _tail(bus_log, 10_000)
+    """Whether the graph goes on without node `name` once the run is under way: an observer
+    always; in realtime, a limb or the coordinator. A node that dies before the first step is a
+    broken graph (the first episode waits for every node of the table, so it would never begin)."""
+    if name not in PASSIVE_NODES and not (cfg.timing == "realtime" and name in DEGRADABLE_NODES):
+        return False
+    return "step 0 begins" in _tail(bus_log, 10_000)
 
 
 def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) -> dict:
     """Run the graph to completion and return its summary (also in OUT/summary.json).
 
-    A passive node's death (the recorder) and, in realtime, a limb's or the coordinator's are
-    logged in `degraded` and the run goes on. Anything else that ends it early raises RunFailed
+    Once the first step has begun, a passive node's death (the recorder) and, in realtime, a
+    limb's or the coordinator's are logged in `degraded` and the run goes on. Anything else that ends it early raises RunFailed
     naming the node, after writing the summary of the steps it completed with `ended` saying why.
     `on_start` sees the started processes (tests use it to inject faults).
     """
@@ -344,11 +401,11 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
         _leave_run_key(cfg)
     summary = summarize(cfg.out)
     summary.update(ended=ended.splitlines()[0], degraded=degraded, wall_s=round(time.monotonic() - t0, 2))
-    if (cfg.out / "bus_stats.npz").exists():
-        cpu = cpu_ms_per_step(procs, np.load(cfg.out / "bus_stats.npz")["close_time"])
+    if BUS_STATS not in summary["missing"]:  # read once already: a torn file is "missing", not a crash here
+        cpu = cpu_ms_per_step(procs, np.load(cfg.out / BUS_STATS)["close_time"])
         if cpu:
             summary["cpu_ms_per_step"] = cpu
-    atomic_write(cfg.out / "summary.json", lambda f: f.write(json.dumps(summary, indent=1).encode()))
+    atomic_write(cfg.out / "summary.json", lambda f: f.write(json.dumps(summary, indent=1, allow_nan=False).encode()))
     if ended == "interrupted":
         raise KeyboardInterrupt
     if ended != "completed":
@@ -367,53 +424,79 @@ def _leave_run_key(cfg: GraphConfig) -> None:
             path.chmod(0o600)
 
 
+SIM_RESULT, BUS_STATS = "sim_result.json", "bus_stats.npz"
+SIM_KEYS = ("episodes", "partial_episodes", "S", "S_per_episode", "falls", "R_v", "NS_pct")
+BUS_KEYS = ("bits_per_step", "bits_up_per_step", "bits_down_per_step", "bits_fraction_of_full", "wire_bytes_per_step",
+            "steps", "rejected", "refused_over_budget", "missed_deadline", "reject_reasons", "bus_events")
+
+
 def summarize(out: pathlib.Path) -> dict:
     """One summary of a run from the files the sim and the bus wrote; a run that ended early
-    summarizes what it completed (an episode cut short counts with the steps it ran, `partial`)."""
+    summarizes what it completed (an episode cut short counts with the steps it ran, `partial`).
+
+    A file that is missing or unreadable (its node died before writing it) gives null values
+    and is named in `missing`: never zeros that read as "nothing was sent", nor NaN, which is
+    not JSON. A mean over no finished episode is null too."""
+    summary: dict = {"missing": []}
     try:
-        results = json.loads((out / "sim_result.json").read_text())
+        results = json.loads((out / SIM_RESULT).read_text())
     except (OSError, ValueError):
-        results = []
+        results = None
+        summary["missing"].append(SIM_RESULT)
     try:
-        stats = dict(np.load(out / "bus_stats.npz"))
+        stats = dict(np.load(out / BUS_STATS))
     except (OSError, ValueError):
-        stats = {"step": np.zeros(0, np.int64), "bits": np.zeros((0, 2)), "wire_bytes": np.zeros((0, 2)),
-                 "rejected": np.zeros(0), "refused_over_budget": np.zeros(0), "missed_deadline": np.zeros(0),
-                 "reasons": np.zeros(0, str), "close_time": np.zeros(0)}
-    steps = max(len(stats["step"]), 1)
-    bits = stats["bits"]
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # no episode finished: NaN, not a warning
-        summary = {
-            "episodes": [r["episode"] for r in results],
-            "partial_episodes": [r["episode"] for r in results if r.get("partial")],
-            "S": float(np.mean([r["S"] for r in results])) if results else float("nan"),
-            "S_per_episode": [round(r["S"], 4) for r in results],
-            "falls": int(sum(1 for r in results if not r["completed"])),
-            "R_v": float(np.nanmean([r["R_v"] for r in results])) if results else float("nan"),
-            "NS_pct": float(np.nanmean([r["NS_pct"] for r in results])) if results else float("nan"),
-        }
-    summary.update({
-        "bits_per_step": float(bits.sum() / steps),
-        "bits_up_per_step": float(bits[:, 0].sum() / steps),
-        "bits_down_per_step": float(bits[:, 1].sum() / steps),
-        "bits_fraction_of_full": float(bits.sum() / steps / FULL_BITS_PER_STEP),
-        "wire_bytes_per_step": float(stats["wire_bytes"].sum() / steps),
-        "steps": int(len(stats["step"])),
+        stats = None
+        summary["missing"].append(BUS_STATS)
+    summary.update(_sim_summary(results) if results is not None else dict.fromkeys(SIM_KEYS))
+    summary.update(_bus_summary(stats) if stats is not None else dict.fromkeys(BUS_KEYS))
+    for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_commands"):
+        values = [r[key] for r in results or () if key in r]
+        if values:
+            summary[key] = float(np.max(values) if key.endswith(("max", "p99")) or key == "missed_commands"
+                                 else np.median(values))
+    return summary
+
+
+def _mean_or_none(values: list[float], skip_nan: bool = False) -> float | None:
+    """The mean of `values` (of those that are not NaN if `skip_nan`); None where it is not a number."""
+    if skip_nan:
+        values = [v for v in values if np.isfinite(v)]
+    mean = float(np.mean(values)) if values else float("nan")
+    return mean if np.isfinite(mean) else None
+
+
+def _sim_summary(results: list[dict]) -> dict:
+    return {
+        "episodes": [r["episode"] for r in results],
+        "partial_episodes": [r["episode"] for r in results if r.get("partial")],
+        "S": _mean_or_none([r["S"] for r in results]),
+        "S_per_episode": [round(r["S"], 4) for r in results],
+        "falls": int(sum(1 for r in results if not r["completed"])),
+        "R_v": _mean_or_none([r["R_v"] for r in results], skip_nan=True),
+        "NS_pct": _mean_or_none([r["NS_pct"] for r in results], skip_nan=True),
+    }
+
+
+def _bus_summary(stats: dict) -> dict:
+    steps = len(stats["step"])
+    bits, per = stats["bits"], max(steps, 1)
+    summary = {
+        "bits_per_step": float(bits.sum() / per),
+        "bits_up_per_step": float(bits[:, 0].sum() / per),
+        "bits_down_per_step": float(bits[:, 1].sum() / per),
+        "bits_fraction_of_full": float(bits.sum() / per / FULL_BITS_PER_STEP),
+        "wire_bytes_per_step": float(stats["wire_bytes"].sum() / per),
+        "steps": steps,
         "rejected": int(stats["rejected"].sum()),
         "refused_over_budget": int(stats["refused_over_budget"].sum()),
         "missed_deadline": int(stats["missed_deadline"].sum()),
         "reject_reasons": [str(r) for r in stats["reasons"]],
         "bus_events": [str(e) for e in stats.get("events", ())],
-    })
+    }
     closes = stats["close_time"]
     if len(closes) > 1 and closes[-1] > closes[0]:  # a run stopped at once closes its steps together
         summary["steps_per_s"] = float((len(closes) - 1) / (closes[-1] - closes[0]))
-    for key in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max", "missed_commands"):
-        values = [r[key] for r in results if key in r]
-        if values:
-            summary[key] = float(np.max(values) if key.endswith(("max", "p99")) or key == "missed_commands"
-                                 else np.median(values))
     return summary
 
 
@@ -472,13 +555,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", action="store_true", help="also draw the paths into OUT/trajectory.png")
     a = ap.parse_args(argv)
     try:
-        qos_names.parse_profile(a.qos)
-        qos_names.parse_overrides(a.qos_overrides)
         cfg = GraphConfig(policy=a.policy or default_policy(root), out=a.out, timing=a.timing, commands=a.commands,
                           episodes=a.episodes, steps=a.steps, seed=a.seed, noise=not a.no_noise, record=a.record,
                           record_all=a.record_all, qos=a.qos, qos_overrides=a.qos_overrides,
                           hard_cap_bits=a.hard_cap_bits, timeout=a.timeout, rt_priority=a.rt_priority,
                           authenticate=not a.no_auth, link_faults=a.link_faults, netns=a.netns)
+        check_config(cfg)
         check_rt_priority(cfg.rt_priority)
         print(f"[start_graph] {cfg.policy.name}: {cfg.timing}, {cfg.commands} commands, episodes {cfg.episodes}, "
               f"{cfg.steps} steps; logs in {cfg.out / 'logs'}", file=sys.stderr)
@@ -496,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
         from .plot_run import plot_run
 
         summary["plot"] = str(plot_run(cfg.out))
-    print(json.dumps(summary, indent=1))
+    print(json.dumps(summary, indent=1, allow_nan=False))
     return 0
 
 
