@@ -31,10 +31,11 @@ PACKETS = wire.FlatCodec(_BusPacketFields)
 
 def packet(step: int, limb: int = 0, direction: Direction = Direction.ASCENDING, episode: int = 0,
            payload=None, key: bytes | None = None, stamp_ns: int = 0) -> SimpleNamespace:
+    """A packet as a message; with `key`, carrying the MAC a node's publisher gives it (auth.sign_packet)."""
     msg = codec.encode(PACKETS.new, np.zeros(32) if payload is None else payload, episode=episode, step=step,
                        limb=limb, direction=direction)
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    return auth.sign(msg, key)
+    return msg if key is None else PACKETS.deserialize(auth.sign_packet(PACKETS, PACKETS.serialize(msg), key))
 
 
 def raw(step: int, limb: int = 0, direction: Direction = Direction.ASCENDING, **kw) -> bytes:

@@ -1,5 +1,9 @@
 """The one definition of a valid packet: every reason a reader refuses one, in the order that
 keeps a flood cheap, and that a refused packet never moves the reader's view of its channel."""
+import hashlib
+import hmac
+import struct
+
 import numpy as np
 import pytest
 from packets import PACKETS, packet, raw
@@ -83,6 +87,56 @@ def test_the_mac_binds_content_and_freshness_to_the_key():
     unsigned = ch.admit(raw(6, 2, DOWN, episode=1), Window(1))[1]
     assert "no MAC" in unsigned.detail
     assert _reason(ch, raw(6, 2, DOWN, episode=1, key=key)) is None  # the genuine one is still taken
+
+
+def test_a_refused_forgery_says_whether_it_carried_a_mac_at_all():
+    key = auth.new_key()
+    assert str(_channel(key).admit(raw(6, 2, DOWN, episode=1, key=auth.new_key()), Window(1))[1]) == \
+        "unauthenticated: its MAC does not verify"
+    assert str(_channel(key).admit(raw(6, 2, DOWN, episode=1), Window(1))[1]) == \
+        "unauthenticated: it carries no MAC (a node without the run's key?)"
+
+
+KEYS = [bytes(range(size)) for size in (16, 32, 64, 65, 100)]  # HMAC hashes a key longer than a block first
+
+
+@pytest.mark.parametrize("frame_len", range(9))  # every alignment phase of the fields after frame_id
+def test_packet_tags_are_truncated_hmac_sha256_of_freshness_and_payload(frame_len):
+    """Packets are signed on their bytes (auth.sign_packet): the tag must still be the standard
+    HMAC-SHA256 of the packet's freshness and content (bags and audits from before, other readers)."""
+    for key in KEYS:
+        msg = packet(37, 2, DOWN, episode=1, payload=np.linspace(-1, 1, 32))
+        msg.header.frame_id = "f" * frame_len
+        signed = auth.sign_packet(PACKETS, PACKETS.serialize(msg), key)
+        head = struct.pack("<IIBBB", 1, 37, 2, int(DOWN), 37 % 16)
+        want = hmac.new(key, head + np.linspace(-1, 1, 32).astype("<f4").tobytes(), hashlib.sha256).digest()[:8]
+        assert PACKETS.deserialize(signed).mac.tobytes() == want
+        assert ChannelAdmission(2, DOWN, PACKETS, key).admit(signed, Window(1))[1] is None
+
+
+class _AckFields:
+    """A flat control message (SlotAck's shape) for the codec, without ROS."""
+
+    __name__ = "Ack"
+
+    @staticmethod
+    def get_fields_and_field_types() -> dict[str, str]:
+        return {"header": "std_msgs/Header", "bus_id": "uint32", "role": "uint8", "step": "uint32",
+                "episode_over": "boolean", "mac": "uint8[8]"}
+
+
+@pytest.mark.parametrize("frame_len", range(9))
+def test_control_message_tags_are_truncated_hmac_sha256_of_their_other_bytes(frame_len):
+    acks = wire.FlatCodec(_AckFields)
+    msg = acks.new()
+    msg.header.frame_id, msg.bus_id, msg.role, msg.step, msg.episode_over = "f" * frame_len, 0xABCD, 2, 42, True
+    unsigned = acks.serialize(msg)
+    a, b = acks.layout(acks.check_frame(unsigned)).spans["mac"]
+    for key in KEYS:
+        signed = auth.sign_raw(acks, unsigned, key)
+        want = hmac.new(key, unsigned[4:a] + bytes(8) + unsigned[b:], hashlib.sha256).digest()[:8]
+        assert signed == unsigned[:a] + want + unsigned[b:]
+        assert auth.verify_raw(acks, signed, key) and not auth.verify_raw(acks, unsigned, key)
 
 
 def test_keys_come_from_the_environment_or_a_file(tmp_path):

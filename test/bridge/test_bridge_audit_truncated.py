@@ -117,10 +117,10 @@ def _packet(step: int, limb: int, key: bytes | None, forged: bool = False, stamp
     msg = codec.encode(BusPacket, np.full(32, step, np.float32), episode=0, step=step, limb=limb,
                        direction=Direction.ASCENDING)
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    auth.sign(msg, key)
     if forged:
         msg.mac = np.full(8, 0xAA, np.uint8)
-    return serialize_message(msg)
+        return serialize_message(msg)
+    return auth.sign_packet(wire.codec(BusPacket), serialize_message(msg), key)
 
 
 def _control(msg, key: bytes | None, stamp_ns: int) -> bytes:

@@ -64,9 +64,14 @@ class Injector:
         rclpy.shutdown()
 
 
-def _packet(body: BodyState, step: int, limb: int, direction: Direction, key: bytes | None, payload=None):
-    return auth.sign(codec.encode(PACKETS.new, np.ones(32) if payload is None else payload, episode=int(body.episode),
-                                  step=step, limb=limb, direction=direction), key)
+def _packet(body: BodyState, step: int, limb: int, direction: Direction, payload=None):
+    return codec.encode(PACKETS.new, np.ones(32) if payload is None else payload, episode=int(body.episode),
+                        step=step, limb=limb, direction=direction)
+
+
+def _signed(msg, key: bytes) -> bytes:
+    """A packet's bytes as a node holding `key` sends them."""
+    return auth.sign_packet(PACKETS, PACKETS.serialize(msg), key)
 
 
 def _clean_reference(policy):
@@ -95,14 +100,14 @@ def test_bad_packets_are_rejected_counted_and_the_robot_keeps_walking(tmp_path, 
         if kind is None or kind in sent_kinds:
             return []
         sent_kinds.append(kind)
-        msg = _packet(body, int(body.step) - 5 if kind == "stale" else int(body.step), 2, Direction.DESCENDING, None)
+        msg = _packet(body, int(body.step) - 5 if kind == "stale" else int(body.step), 2, Direction.DESCENDING)
         if kind == "nan":
             msg.payload[3] = np.nan
         elif kind == "wrong_limb":
             msg.limb = 1
         elif kind == "high_metadata":
             msg.metadata |= 0x30
-        return [("/limb_2/descending", PACKETS.serialize(auth.sign(msg, key)))]
+        return [("/limb_2/descending", _signed(msg, key))]
 
     policy = policy_dir("flycns_b025")
     ref = _clean_reference(policy)
@@ -123,8 +128,8 @@ def _forger(body: BodyState) -> list[tuple[str, bytes]]:
     """What an outsider can send without the key: well-formed packets of the step just sensed
     on a descending and an ascending topic, with a payload of its choosing."""
     step, five = int(body.step), np.full(32, 5.0)
-    return [("/limb_1/descending", PACKETS.serialize(_packet(body, step, 1, Direction.DESCENDING, None, five))),
-            ("/limb_2/ascending", PACKETS.serialize(_packet(body, step, 2, Direction.ASCENDING, None, five)))]
+    return [("/limb_1/descending", PACKETS.serialize(_packet(body, step, 1, Direction.DESCENDING, five))),
+            ("/limb_2/ascending", PACKETS.serialize(_packet(body, step, 2, Direction.ASCENDING, five)))]
 
 
 @pytest.mark.parametrize("authenticate", [True, False])
@@ -303,21 +308,21 @@ def _fuzz_plan(key: bytes):
     kinds: dict[str, int] = {}
 
     def keyed(body, at, limb, direction, **fields) -> bytes:
-        msg = _packet(body, at, limb, direction, None)
+        msg = _packet(body, at, limb, direction)
         for name, value in fields.items():
             setattr(msg, name, value)
         msg.metadata = fields.get("metadata", int(msg.step) % 16)
         if fields.get("nan"):
             msg.payload[5] = np.nan
-        return PACKETS.serialize(auth.sign(msg, key))
+        return _signed(msg, key)
 
     def framed(body, step, limb, direction, frame_id: str) -> bytes:
-        msg = _packet(body, step, limb, direction, key)
+        msg = _packet(body, step, limb, direction)
         msg.header.frame_id = frame_id
-        return PACKETS.serialize(msg)
+        return _signed(msg, key)
 
     def wrong_mac(body, step, limb, direction) -> bytes:
-        raw = bytearray(PACKETS.serialize(_packet(body, step, limb, direction, key)))
+        raw = bytearray(_signed(_packet(body, step, limb, direction), key))
         raw[-1] ^= 0xFF
         return bytes(raw)
 
@@ -326,7 +331,7 @@ def _fuzz_plan(key: bytes):
         ("malformed", lambda *a: framed(*a, "") + b"\0\0\0\0"),
         ("malformed", lambda *a: framed(*a, "")[:20]),
         ("malformed", lambda *a: framed(*a, "x" * 1000)),
-        ("unauthenticated", lambda b, s, lb, d: PACKETS.serialize(_packet(b, s, lb, d, None))),
+        ("unauthenticated", lambda b, s, lb, d: PACKETS.serialize(_packet(b, s, lb, d))),
         ("unauthenticated", wrong_mac),
         ("non_finite_payload", lambda *a: keyed(*a, nan=True)),
         ("metadata_high_bits", lambda b, s, lb, d: keyed(b, s, lb, d, metadata=(s % 16) | 0x40)),

@@ -41,9 +41,6 @@ def receiver_window(episode: int | None, step: int | None, late_steps: int) -> W
     return Window(episode, step - late_steps, step + 1)
 
 
-_MAC_HEAD = ("episode", "step", "limb", "direction", "metadata")  # the freshness the MAC binds (auth.mac)
-
-
 class ChannelAdmission:
     """Admits the packets of one channel for one reader, remembering the last one admitted."""
 
@@ -60,12 +57,11 @@ class ChannelAdmission:
             end = self.codec.check_frame(raw)
         except wire.WireError as exc:
             return None, Rejection(RejectReason.MALFORMED, str(exc))
-        if self.key is not None:
-            # On the raw bytes: a forgery is refused without the cost of decoding it.
-            *head, payload, tag = self.codec.field_bytes(raw, *_MAC_HEAD, "payload", "mac")
-            if not auth.verify_bytes(self.key, b"".join(head), payload, tag):
-                why = "its MAC does not verify" if auth.carries_mac(tag) else "it carries no MAC (a node without the run's key?)"
-                return None, Rejection(RejectReason.UNAUTHENTICATED, why)
+        # On the raw bytes: a forgery is refused without the cost of decoding it.
+        if self.key is not None and not auth.verify_packet(self.codec, raw, end, self.key):
+            why = "its MAC does not verify" if auth.packet_carries_mac(self.codec, raw, end) \
+                else "it carries no MAC (a node without the run's key?)"
+            return None, Rejection(RejectReason.UNAUTHENTICATED, why)
         msg = self.codec.deserialize(raw, end)
         rejection = self._check(msg, window)
         if rejection is None:

@@ -18,11 +18,10 @@ import hmac
 import os
 import pathlib
 import secrets
-import struct
 from functools import lru_cache
 from typing import Any, Mapping
 
-import numpy as np
+from . import wire
 
 MAC_BYTES = 8  # 64 bits: SecOC's usual truncation for CAN FD
 KEY_BYTES = 32
@@ -78,73 +77,83 @@ def _keyed(key: bytes) -> hmac.HMAC:
 
 
 def _tag(key: bytes, *parts: Any) -> bytes:
-    """The truncated HMAC-SHA256 of the concatenation of `parts` (bytes or memoryviews: fed one
-    after the other, so a caller need not join slices of a message into a new bytes object)."""
+    """The truncated HMAC-SHA256 of the concatenation of `parts` (fed one after the other, so a
+    caller need not join the slices of a message it covers)."""
     h = _keyed(key).copy()
     for part in parts:
         h.update(part)
     return h.digest()[:MAC_BYTES]
 
 
-def mac_of_bytes(key: bytes, head: Any, payload: Any) -> bytes:
-    """The truncated MAC of a packet's freshness and content as little-endian bytes: `head` is
-    episode and step (uint32), limb, direction and metadata (uint8), `payload` the 32 float32.
-    These are the packet's CDR bytes, so a receiver checks a MAC without decoding the packet
-    (either may be a memoryview into the received bytes)."""
-    return _tag(key, head, payload)
+@lru_cache(maxsize=256)
+def _whole_spans(codec: wire.FlatCodec, body: int) -> tuple[slice, slice, slice]:
+    """Where a control or data message's bytes before its tag, its tag and the bytes after it
+    lie, for the layout whose body starts at `body`."""
+    layout = codec.layout(body)
+    a, b = layout.spans["mac"]
+    return slice(4, a), slice(a, b), slice(b, layout.size)
 
 
-def mac(key: bytes, episode: int, step: int, limb: int, direction: int, metadata: int, payload: Any) -> bytes:
-    """The truncated MAC of one packet's logical content and freshness."""
-    head = struct.pack("<IIBBB", episode, step, limb, direction, metadata)
-    return mac_of_bytes(key, head, np.ascontiguousarray(payload, dtype="<f4").tobytes())
+def _whole_mac(codec: wire.FlatCodec, raw: bytes, body: int, key: bytes) -> tuple[bytes, slice]:
+    """The MAC of a control or data message and where its tag goes. It covers every byte but
+    the encapsulation header and any trailing padding (the transport may rewrite both: Fast DDS
+    pads a payload to a multiple of 4 and says so in the header's options), the tag read as
+    zeros, so a forged or edited slot, ack, state or command fails it."""
+    before, tag, after = _whole_spans(codec, body)
+    return _tag(key, raw[before], _NO_MAC, raw[after]), tag
 
 
-def _packet_mac(key: bytes, msg: Any) -> bytes:
-    return mac(key, int(msg.episode), int(msg.step), int(msg.limb), int(msg.direction), int(msg.metadata),
-               msg.payload)
+_PACKET_HEAD = ("episode", "step", "limb", "direction", "metadata")  # the freshness a packet's MAC binds
 
 
-def sign(msg: Any, key: bytes | None) -> Any:
-    """Set the MAC of a filled packet (left zero when the bus runs without a key)."""
-    if key is not None:
-        msg.mac = np.frombuffer(_packet_mac(key, msg), np.uint8).copy()
-    return msg
+@lru_cache(maxsize=256)
+def _packet_spans(codec: wire.FlatCodec, body: int) -> tuple[slice, slice, slice]:
+    """Where a packet's freshness fields (contiguous in CDR), its payload and its tag lie."""
+    spans = codec.layout(body).spans
+    head = [spans[name] for name in _PACKET_HEAD]
+    if any(left[1] != right[0] for left, right in zip(head, head[1:])):
+        raise TypeError(f"{codec.name}: the fields {_PACKET_HEAD} are not contiguous")
+    return slice(head[0][0], head[-1][1]), slice(*spans["payload"]), slice(*spans["mac"])
 
 
-def _signed_parts(codec: Any, raw: bytes) -> tuple[tuple[Any, bytes, Any], int, int]:
-    """The bytes a control message's MAC covers, in three parts (before the tag, the tag zeroed,
-    after it), and where the tag sits. Not the 4-byte encapsulation header nor trailing padding:
-    the transport may rewrite both (Fast DDS pads a payload to a multiple of 4 and says so in the
-    header's options). The parts are views into `raw`, hashed in turn (as their concatenation)."""
-    end = 16 + struct.unpack_from("<I", raw, 12)[0]  # the body starts after the frame_id
-    phase = (end - 4) % 8
-    start, stop = codec._spans(phase)["mac"]
-    size = end + codec._body(phase).size
-    a, b = end + start, end + stop
-    view = memoryview(raw)
-    return (view[4:a], _NO_MAC, view[b:size]), a, b
+def _packet_mac(codec: wire.FlatCodec, raw: bytes, body: int, key: bytes) -> tuple[bytes, slice]:
+    """The MAC of a packet and where its tag goes. It covers the packet's freshness and logical
+    content as little-endian bytes, as they lie in its CDR: episode and step (uint32), limb,
+    direction and metadata (uint8), then the 32 float32 of its payload."""
+    head, payload, tag = _packet_spans(codec, body)
+    return _tag(key, raw[head], raw[payload]), tag
 
 
-def sign_raw(codec: Any, raw: bytes, key: bytes | None) -> bytes:
-    """A control message (slot, ack) with its `mac` field set to the MAC of all its other bytes,
-    stamp included, so a forged or edited slot or ack fails it."""
+def sign_raw(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> bytes:
+    """A serialized control or data message (slot, ack, state, command) with its `mac` set
+    (unchanged without a key)."""
     if key is None:
         return raw
-    parts, a, b = _signed_parts(codec, raw)
-    return raw[:a] + _tag(key, *parts) + raw[b:]
+    mac, at = _whole_mac(codec, raw, wire.body_start(raw), key)
+    return raw[:at.start] + mac + raw[at.stop:]
 
 
-def verify_raw(codec: Any, raw: bytes, key: bytes) -> bool:
-    """Whether a control message's `mac` is the MAC of its other bytes (`raw` passed check_frame)."""
-    parts, a, b = _signed_parts(codec, raw)
-    return hmac.compare_digest(_tag(key, *parts), raw[a:b])
+def verify_raw(codec: wire.FlatCodec, raw: bytes, key: bytes) -> bool:
+    """Whether a control or data message's `mac` verifies (`raw` passed check_frame)."""
+    mac, at = _whole_mac(codec, raw, wire.body_start(raw), key)
+    return hmac.compare_digest(mac, raw[at])
 
 
-def verify_bytes(key: bytes, head: bytes, payload: bytes, tag: bytes) -> bool:
-    return hmac.compare_digest(mac_of_bytes(key, head, payload), tag)
+def sign_packet(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> bytes:
+    """A serialized BusPacket with its `mac` set (unchanged without a key): signed on its bytes,
+    as a receiver checks it."""
+    if key is None:
+        return raw
+    mac, at = _packet_mac(codec, raw, wire.body_start(raw), key)
+    return raw[:at.start] + mac + raw[at.stop:]
 
 
-def carries_mac(tag: bytes) -> bool:
+def verify_packet(codec: wire.FlatCodec, raw: bytes, body: int, key: bytes) -> bool:
+    """Whether a BusPacket's `mac` verifies (`raw` passed check_frame, which returned `body`)."""
+    mac, at = _packet_mac(codec, raw, body, key)
+    return hmac.compare_digest(mac, raw[at])
+
+
+def packet_carries_mac(codec: wire.FlatCodec, raw: bytes, body: int) -> bool:
     """Whether a packet's sender set a MAC at all (to tell a keyless node from a forger)."""
-    return tag != _NO_MAC
+    return raw[_packet_spans(codec, body)[2]] != _NO_MAC

@@ -28,9 +28,12 @@ from .link_faults import LinkFault, parse_link_faults
 from .topics import ACK_TOPIC, Kind, ack_topic
 
 # Slots and acks steer the run, states and commands the robot: each carries a MAC over all its
-# bytes (flycns_bridge.auth.sign_raw). Packets carry their own (auth.sign); statistics and the
-# viewers' topics are for people, and ROS tools must be able to publish /cmd_vel.
+# bytes (flycns_bridge.auth.sign_raw, checked by the subscriptions). Packets carry one over their
+# freshness and logical content (auth.sign_packet, checked by flycns_bridge.admission); statistics
+# and the viewers' topics are for people, and ROS tools must be able to publish /cmd_vel.
 SIGNED_WHOLE = (Kind.CONTROL, Kind.DATA)
+Signer = Callable[[wire.FlatCodec, bytes, bytes | None], bytes]
+SIGNERS: dict[Kind, Signer] = {Kind.CONTROL: auth.sign_raw, Kind.DATA: auth.sign_raw, Kind.PACKET: auth.sign_packet}
 STATS_DEPTH = 100  # /bus/stats: a slow listener may lag this many steps before it loses one
 
 def param(node: Node, name: str, default: Any, description: str = "") -> Any:
@@ -74,10 +77,12 @@ class QosChooser:
 
 class FlatPublisher:
     """Publisher of a control-loop message as raw CDR (flycns_bridge.wire): same type on the wire,
-    without rclpy's per-field conversion. `new()` gives a message to fill, `publish` stamps and sends it."""
+    without rclpy's per-field conversion. `new()` gives a message to fill, `publish` stamps and sends it,
+    signed by `sign` (one of SIGNERS) under `key` if it has both."""
 
-    def __init__(self, node: Node, msg_type: Any, topic: str, qos, key: bytes | None = None) -> None:
-        self.node, self.codec, self.key = node, wire.codec(msg_type), key  # key: sign every message
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos, key: bytes | None = None,
+                 sign: Signer | None = None) -> None:
+        self.node, self.codec, self.key, self.sign = node, wire.codec(msg_type), key, sign
         self.pub = node.create_publisher(msg_type, topic, qos)
 
     def new(self, **fields: Any):
@@ -91,7 +96,13 @@ class FlatPublisher:
     def publish(self, msg, stamped: bool = True) -> None:
         if stamped:
             stamp(self.node, msg.header)
-        self.pub.publish(auth.sign_raw(self.codec, self.codec.serialize(msg), self.key))
+        self.pub.publish(self.encode(msg))
+
+    def encode(self, msg) -> bytes:
+        """The bytes of `msg` as they go out: its CDR, signed on these very bytes (as a receiver
+        checks them), so no field is converted a second time for the MAC."""
+        raw = self.codec.serialize(msg)
+        return raw if self.sign is None else self.sign(self.codec, raw, self.key)
 
     def get_subscription_count(self) -> int:
         return self.pub.get_subscription_count()
@@ -117,7 +128,7 @@ class FaultyPublisher:
         if hold is None:
             self.lost += 1
             return
-        data = self.pub.codec.serialize(msg)
+        data = self.pub.encode(msg)
         if hold <= 0.0:
             self.pub.pub.publish(data)
             return
@@ -239,7 +250,7 @@ class Wiring:
         if self.name not in topics.BY_NAME[topic].writers:
             raise ValueError(f"the topic table names no writer {self.name!r} of {topic}")
         pub = FlatPublisher(self.node, message_class(topics.BY_NAME[topic].type), topic, self.qos(topic),
-                            self.key if topics.BY_NAME[topic].kind in SIGNED_WHOLE else None)
+                            self.key, SIGNERS.get(topics.BY_NAME[topic].kind))
         if topic in self.faults:
             pub = FaultyPublisher(pub, self.faults[topic], self.fault_seed)
         self._writes.append((pub, topic))

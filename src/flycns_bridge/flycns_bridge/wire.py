@@ -19,7 +19,8 @@ treat them like the generated classes.
 from __future__ import annotations
 
 import struct
-from functools import lru_cache
+from dataclasses import dataclass
+from functools import lru_cache, partial
 from types import SimpleNamespace
 from typing import Any
 
@@ -32,6 +33,8 @@ _PRIMITIVES = {  # ROS type -> (struct code, numpy dtype)
     "int64": ("q", np.int64), "float": ("f", np.float32), "double": ("d", np.float64),
 }
 _TIME = "builtin_interfaces/Time"  # int32 sec, uint32 nanosec
+_STAMP = struct.Struct("<iI")  # header.stamp, after the encapsulation header
+_FRAME_LENGTH = struct.Struct("<I")  # header.frame_id's length (its NUL included), after the stamp
 # Our nodes send an empty frame_id; a longer one is room for a foreign writer to bloat each message.
 MAX_FRAME_ID_BYTES = 64
 CDR_PADDING = 4  # a serialized payload may end in up to 3 zero bytes that pad it to a multiple of 4
@@ -39,6 +42,22 @@ CDR_PADDING = 4  # a serialized payload may end in up to 3 zero bytes that pad i
 
 class WireError(ValueError):
     """Bytes that are not a well-formed message of the expected type."""
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the fields of one message type lie in its bytes, for one frame_id length: every
+    offset counts from the first byte (the encapsulation header)."""
+
+    body: int  # where the fields after the frame_id start
+    size: int  # where they end: the message's length before any CDR padding
+    spans: dict[str, tuple[int, int]]  # each field's (start, end)
+    packer: struct.Struct  # every field, from `body` (serialize)
+    # deserialize: one Struct of the scalars and Times alone (an array's bytes are skipped like
+    # padding), and per field (name, at, count, dtypes, is_time): a scalar or Time's values start
+    # at index `at` of that Struct's output; an array (count, (wire dtype, dtype)) at offset `at`.
+    reader: struct.Struct
+    reads: tuple[tuple[str, int, int | None, tuple[np.dtype, np.dtype] | None, bool], ...]
 
 
 class FlatCodec:
@@ -60,49 +79,48 @@ class FlatCodec:
                 raise TypeError(f"{self.name}.{name}: {ros_type} is not a primitive or fixed array")
             code, dtype = _PRIMITIVES[base]
             self._fields.append((name, code, dtype, int(rest[:-1]) if rest else None, False))
+        self._layouts: dict[int, Layout] = {}
+        # Each field's zero for `new`: a scalar's is an immutable Python number, made once; an
+        # array or a Time is made afresh for each message.
+        self._zeros = [(name, partial(SimpleNamespace, sec=0, nanosec=0) if is_time
+                        else dtype(0).item() if count is None else partial(np.zeros, count, dtype))
+                       for name, _, dtype, count, is_time in self._fields]
 
-    @lru_cache(maxsize=8)
-    def _body(self, phase: int) -> struct.Struct:
-        """The fields after the frame_id, starting at `phase` = offset mod 8 from the CDR origin."""
-        fmt, offset = ["<"], phase
-        for _, code, _, count, is_time in self._fields:
-            size = 4 if is_time else struct.calcsize("<" + code)
-            pad = -offset % size
-            fmt.append("x" * pad + (code if is_time else f"{count or 1}{code}"))
-            offset += pad + struct.calcsize("<" + (code if is_time else f"{count or 1}{code}"))
-        return struct.Struct("".join(fmt))
+    def layout(self, body: int) -> Layout:
+        """The layout of a message whose fields after the frame_id start at `body` (16 + the
+        frame_id's length with its NUL: what check_frame returns). Worked out once per length."""
+        found = self._layouts.get(body)
+        if found is None:
+            found = self._layouts[body] = self._layout(body)
+        return found
 
-    @lru_cache(maxsize=8)
-    def _spans(self, phase: int) -> dict[str, tuple[int, int]]:
-        """Each field's (start, end) byte offsets after the frame_id, for the body at `phase`."""
-        spans, offset = {}, phase
-        for name, code, _, count, is_time in self._fields:
-            item = struct.calcsize("<" + code) if not is_time else 8
-            align = 4 if is_time else struct.calcsize("<" + code)
-            offset += -offset % align
-            spans[name] = (offset - phase, offset - phase + item * (count or 1))
-            offset += item * (count or 1)
-        return spans
-
-    def field_bytes(self, raw: bytes, *names: str) -> list[bytes]:
-        """The raw bytes of the named fields, read in place: for a check that needs no decoding
-        (a MAC over fixed fields). `raw` must have passed `check_frame`."""
-        end = 16 + struct.unpack_from("<I", raw, 12)[0]
-        spans = self._spans((end - 4) % 8)
-        return [raw[end + spans[n][0]:end + spans[n][1]] for n in names]
+    def _layout(self, body: int) -> Layout:
+        packed, scalars, spans, reads = ["<"], ["<"], {}, []
+        offset, index = body, 0  # offsets from the start of the bytes; alignment counts from 4
+        for name, code, dtype, count, is_time in self._fields:
+            item = 8 if is_time else struct.calcsize("<" + code)
+            pad = -(offset - 4) % (4 if is_time else item)
+            offset += pad
+            width = item * (count or 1)
+            spans[name] = (offset, offset + width)
+            packed.append("x" * pad + (code if is_time else f"{count or 1}{code}"))
+            if count is None:
+                scalars.append("x" * pad + code)
+                reads.append((name, index, None, None, is_time))
+                index += 2 if is_time else 1
+            else:
+                # Bools are read as bytes and converted (any nonzero byte is true, as for struct's '?').
+                wire_dtype = np.dtype(np.uint8 if dtype is np.bool_ else dtype).newbyteorder("<")
+                scalars.append("x" * (pad + width))
+                reads.append((name, offset, count, (wire_dtype, np.dtype(dtype)), False))
+            offset += width
+        packer, reader = struct.Struct("".join(packed)), struct.Struct("".join(scalars))
+        return Layout(body, body + packer.size, spans, packer, reader, tuple(reads))
 
     def new(self) -> SimpleNamespace:
         """A message with every field zero (what the generated class's constructor gives)."""
-        msg = SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=0, nanosec=0), frame_id=""))
-        for name, _, dtype, count, is_time in self._fields:
-            if is_time:
-                value: Any = SimpleNamespace(sec=0, nanosec=0)
-            elif count is None:
-                value = dtype(0).item()
-            else:
-                value = np.zeros(count, dtype)
-            setattr(msg, name, value)
-        return msg
+        return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=0, nanosec=0), frame_id=""),
+                               **{name: zero() if callable(zero) else zero for name, zero in self._zeros})
 
     def serialize(self, msg: Any) -> bytes:
         frame = msg.header.frame_id.encode() + b"\x00"
@@ -120,7 +138,7 @@ class FlatCodec:
                 values += items
         head = struct.pack("<iII", msg.header.stamp.sec, msg.header.stamp.nanosec, len(frame))
         try:
-            body = self._body((12 + len(frame)) % 8).pack(*values)
+            body = self.layout(16 + len(frame)).packer.pack(*values)
         except struct.error as exc:
             raise WireError(f"{self.name}: {exc}") from None
         return _ENCAPSULATION + head + frame + body
@@ -130,14 +148,13 @@ class FlatCodec:
         the full body, nothing but zero CDR padding after it); return where the body starts."""
         if len(raw) < 17 or raw[:2] != _ENCAPSULATION[:2]:
             raise WireError(f"{self.name}: {len(raw)} bytes without a little-endian CDR header")
-        sec, nanosec, length = struct.unpack_from("<iII", raw, 4)
-        end = 16 + length
+        end = body_start(raw)
+        length = end - 16
         if length > MAX_FRAME_ID_BYTES + 1:
             raise WireError(f"{self.name}: header frame_id of {length - 1} bytes, at most {MAX_FRAME_ID_BYTES}")
         if length == 0 or end > len(raw) or raw[end - 1] != 0:
             raise WireError(f"{self.name}: bad header frame_id (length {length}, {len(raw)} bytes)")
-        body = self._body((end - 4) % 8)
-        size = end + body.size
+        size = self.layout(end).size
         if len(raw) < size:
             raise WireError(f"{self.name}: {len(raw)} bytes, the message needs {size}")
         extra = raw[size:]
@@ -148,23 +165,27 @@ class FlatCodec:
     def deserialize(self, raw: bytes, end: int | None = None) -> SimpleNamespace:
         """The message in `raw`; `end` is what check_frame returned, if the caller already checked."""
         end = self.check_frame(raw) if end is None else end
-        sec, nanosec = struct.unpack_from("<iI", raw, 4)
-        body = self._body((end - 4) % 8)
-        values = body.unpack_from(raw, end)
+        layout = self.layout(end)
+        values = layout.reader.unpack_from(raw, end)
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
         msg = SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=nanosec),
                                                      frame_id=raw[16:end - 1].decode(errors="replace")))
-        i = 0
-        for name, _, dtype, count, is_time in self._fields:
-            if is_time:
-                setattr(msg, name, SimpleNamespace(sec=values[i], nanosec=values[i + 1]))
-                i += 2
-            elif count is None:
-                setattr(msg, name, values[i])
-                i += 1
+        for name, at, count, dtypes, is_time in layout.reads:
+            if dtypes is not None:
+                # An array straight from its bytes (a writable copy in native order): a payload
+                # never becomes a tuple of Python floats on its way into numpy.
+                value: Any = np.frombuffer(raw, dtypes[0], count, at).astype(dtypes[1])
+            elif is_time:
+                value = SimpleNamespace(sec=values[at], nanosec=values[at + 1])
             else:
-                setattr(msg, name, np.array(values[i:i + count], dtype))
-                i += count
+                value = values[at]
+            setattr(msg, name, value)
         return msg
+
+
+def body_start(raw: bytes) -> int:
+    """Where the fields after the header start in a message's bytes: after its frame_id."""
+    return 16 + _FRAME_LENGTH.unpack_from(raw, 12)[0]
 
 
 @lru_cache(maxsize=None)

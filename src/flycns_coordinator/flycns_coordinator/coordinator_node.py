@@ -12,7 +12,7 @@ from __future__ import annotations
 from flycns_msgs.msg import BodyState, BusPacket, BusSlot, SlotAck
 from rclpy.node import Node
 
-from flycns_bridge import auth, codec, state_msgs, wire
+from flycns_bridge import codec, state_msgs, wire
 from flycns_bridge.admission import ChannelAdmission, receiver_window
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import ALL_LIMBS, NUM_LIMBS, Direction
@@ -111,7 +111,7 @@ class CoordinatorNode(Node):
             if admitted:
                 packet = codec.encode(self.pub_down[i].new, msgs[i], episode=self.episode, step=step, limb=i,
                                       direction=Direction.DESCENDING)
-                self.pub_down[i].publish(auth.sign(packet, self.key))
+                self.pub_down[i].publish(packet)
                 sent |= 1 << i
         if sent != ALL_LIMBS:  # four packets tell the bus the phase is done; fewer need an ack
             self.bus.ack(self.episode, step, BusSlot.PHASE_DESCEND, sent, refused)

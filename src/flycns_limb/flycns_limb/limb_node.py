@@ -17,7 +17,7 @@ import numpy as np
 from flycns_msgs.msg import BusPacket, BusSlot, LimbState, SlotAck
 from rclpy.node import Node
 
-from flycns_bridge import auth, codec, state_msgs, wire
+from flycns_bridge import codec, state_msgs, wire
 from flycns_bridge.admission import ChannelAdmission, receiver_window
 from flycns_bridge.budget import ChannelBudget
 from flycns_bridge.bus_spec import LIMB_NAMES, NUM_LIMBS, Direction
@@ -114,7 +114,7 @@ class LimbNode(Node):
         if send:
             packet = codec.encode(self.pub_up.new, payload, episode=self.episode, step=step, limb=self.limb,
                                   direction=Direction.ASCENDING)
-            self.pub_up.publish(auth.sign(packet, self.key))  # the bus takes it as this limb's report for the step
+            self.pub_up.publish(packet)  # the bus takes it as this limb's report for the step
         else:
             self.bus.ack(self.episode, step, BusSlot.PHASE_ASCEND, 0, refused)
         self.step = step
