@@ -156,8 +156,8 @@ def _check_payload(vec: np.ndarray) -> Rejection | None:
         return Rejection(
             RejectReason.PAYLOAD_LENGTH, f"payload has {vec.size} floats, expected {PAYLOAD_FLOATS}"
         )
-    bad = ~np.isfinite(vec)
-    if bad.any():
+    if not np.isfinite(vec).all():
+        bad = ~np.isfinite(vec)
         first = int(np.flatnonzero(bad)[0])
         return Rejection(
             RejectReason.NON_FINITE,

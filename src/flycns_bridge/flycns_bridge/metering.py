@@ -64,7 +64,11 @@ class BusMeter:
         self._unassigned = StepStats(-1, -1)  # refusals that name no open step, billed to the next one closed
 
     def stats(self, episode: int, step: int) -> StepStats:
-        return self.open.setdefault((episode, step), StepStats(episode, step))
+        # Not setdefault: that would build a StepStats for every packet of a step already open.
+        s = self.open.get((episode, step))
+        if s is None:
+            s = self.open[episode, step] = StepStats(episode, step)
+        return s
 
     def packet(self, raw: bytes, direction: Direction, limb: int, window: Window,
                late: Callable[[Any], bool] = lambda msg: False) -> tuple[Any, Rejection | None]:
