@@ -19,7 +19,7 @@ import os
 import pathlib
 import secrets
 from functools import lru_cache
-from typing import Any, Mapping
+from typing import Mapping
 
 from . import wire
 
@@ -76,12 +76,11 @@ def _keyed(key: bytes) -> hmac.HMAC:
     return hmac.new(key, digestmod=hashlib.sha256)
 
 
-def _tag(key: bytes, *parts: Any) -> bytes:
-    """The truncated HMAC-SHA256 of the concatenation of `parts` (fed one after the other, so a
-    caller need not join the slices of a message it covers)."""
+def _tag(key: bytes, data: bytes) -> bytes:
+    """The truncated HMAC-SHA256 of `data`. Callers join the slices of a message a MAC covers
+    first: one join in C costs less than a Python-level update per slice."""
     h = _keyed(key).copy()
-    for part in parts:
-        h.update(part)
+    h.update(data)
     return h.digest()[:MAC_BYTES]
 
 
@@ -100,7 +99,7 @@ def _whole_mac(codec: wire.FlatCodec, raw: bytes, body: int, key: bytes) -> tupl
     pads a payload to a multiple of 4 and says so in the header's options), the tag read as
     zeros, so a forged or edited slot, ack, state or command fails it."""
     before, tag, after = _whole_spans(codec, body)
-    return _tag(key, raw[before], _NO_MAC, raw[after]), tag
+    return _tag(key, raw[before] + _NO_MAC + raw[after]), tag
 
 
 _PACKET_HEAD = ("episode", "step", "limb", "direction", "metadata")  # the freshness a packet's MAC binds
@@ -121,7 +120,7 @@ def _packet_mac(codec: wire.FlatCodec, raw: bytes, body: int, key: bytes) -> tup
     content as little-endian bytes, as they lie in its CDR: episode and step (uint32), limb,
     direction and metadata (uint8), then the 32 float32 of its payload."""
     head, payload, tag = _packet_spans(codec, body)
-    return _tag(key, raw[head], raw[payload]), tag
+    return _tag(key, raw[head] + raw[payload]), tag
 
 
 def sign_raw(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> bytes:
