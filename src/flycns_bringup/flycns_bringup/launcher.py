@@ -3,7 +3,9 @@
 Every node is its own process, started from its package's installed executable (as `ros2 run`
 would). The launcher waits for the bus to finish the run, then reads what the sim and the bus
 wrote and prints one JSON summary: tracking score, bits per step, latency, rejections.
-Ctrl-C, or any node dying, stops every process of the graph; nothing is left running.
+Options are checked before any process starts. Ctrl-C stops every process of the graph, and so
+does a node dying, except one the graph can go on without once the run is under way (see
+_goes_on_without); nothing is left running.
 """
 from __future__ import annotations
 
