@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import rclpy
 from flycns_msgs.msg import BusSlot
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from . import auth, ros_args, topics, wire
@@ -448,6 +449,8 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None, graph_
         try:
             node = node_factory()
         except Exception as exc:  # bad parameter, missing or corrupt policy, unusable folder
+            if not rclpy.ok():  # a signal during start-up, not a reason the node cannot start
+                return 130
             print(f"[flycns] cannot start: {exc}", file=sys.stderr)
             return 2
         from rclpy.clock import Clock, ClockType
@@ -473,7 +476,7 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None, graph_
         while rclpy.ok() and not done.done():
             executor.spin_until_future_complete(done, 1.0)
         return int(getattr(node, "exit_code", 0)) if done.done() else 130
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT, or SIGTERM through rclpy's handler
         return 130
     finally:
         if node is not None:
