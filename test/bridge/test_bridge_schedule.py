@@ -180,6 +180,30 @@ def test_an_episode_whose_start_a_dead_limb_never_answers_runs_without_it_in_rea
             assert s.excused == {"limb_1", "recorder"}
 
 
+def test_a_later_episode_starts_at_once_without_a_missable_node_that_left_the_ros_graph():
+    s = BusSchedule([0, 1], MODULAR | {"recorder"}, modular=True, realtime=False, period=0.02,
+                    packet_codec=PACKETS, key=None)
+    s.start_episode(0.0)
+    s.episode_index, s.episode = 1, 1
+    for name in sorted(MODULAR):
+        s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
+    # still listed (restarted, or a killed node whose DDS lease runs on): it gets the timeout
+    assert s.watchdog(0.1, handshake_timeout=10.0, step_timeout=10.0, gone=frozenset()) == []
+    actions = s.watchdog(0.2, handshake_timeout=10.0, step_timeout=10.0, gone=frozenset({"recorder"}))
+    assert PublishSlot(Phase.SENSE, 0) in actions and s.excused == {"recorder"}
+
+
+def test_a_gone_node_that_may_not_be_missed_still_stops_the_run_only_at_the_timeout():
+    s = BusSchedule([0, 1], MODULAR, modular=True, realtime=False, period=0.02, packet_codec=PACKETS, key=None)
+    s.start_episode(0.0)
+    s.episode_index, s.episode = 1, 1
+    for name in sorted(MODULAR - {"limb_2"}):
+        s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
+    assert s.watchdog(0.2, handshake_timeout=10.0, step_timeout=10.0, gone=frozenset({"limb_2"})) == []
+    (stop,) = s.watchdog(11.0, handshake_timeout=10.0, step_timeout=10.0, gone=frozenset({"limb_2"}))
+    assert isinstance(stop, StopRun) and "limb_2" in stop.error
+
+
 def test_a_lockstep_run_without_progress_stops_with_whose_report_it_waits_for():
     s = _schedule()
     _sense(s, 0, now=0.0)

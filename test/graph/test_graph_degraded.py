@@ -68,7 +68,8 @@ def test_a_recorder_that_dies_in_the_first_episode_leaves_the_second_to_run_with
     summary = run(cfg, on_start=lambda procs: after_step_0(procs, 1.0, _stop("recorder", signal.SIGTERM)))
     assert summary["ended"] == "completed" and summary["episodes"] == [0, 1] and summary["steps"] == 800
     assert [d["node"] for d in summary["degraded"]] == ["recorder"]
-    assert any("['recorder'] did not answer episode 1's start" in e for e in summary["bus_events"])
+    # gone from the ROS graph, it costs the second start no handshake timeout
+    assert any("['recorder'] left the ROS graph: episode 1 runs without them" in e for e in summary["bus_events"])
 
 
 def test_a_limb_that_dies_in_the_first_realtime_episode_leaves_the_second_to_run_without_it(tmp_path):

@@ -130,7 +130,9 @@ class BusNode(Node):
                 self._slot(Phase.EPISODE_START, 0)  # a node that joined late hears it again
                 self.get_logger().info(f"episode {s.episode}: waiting for {s.missing()} to answer",
                                        throttle_duration_sec=self.timeout)
-            self._do(s.watchdog(now, self.handshake_timeout, self.timeout))
+            # who has left the ROS graph matters only while an episode's start is unanswered
+            gone = self.wiring.gone() if s.handshaking and s.episode_index > 0 else frozenset()
+            self._do(s.watchdog(now, self.handshake_timeout, self.timeout, gone))
 
     def _other_buses(self) -> bool:
         """Another graph's bus on this domain: a second publisher of /bus/slot from a node named as

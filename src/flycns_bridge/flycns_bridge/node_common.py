@@ -286,14 +286,14 @@ class Wiring:
         if self._matched(frozenset()):
             self._was_ready = True
             return True
-        return self._was_ready and self._matched(self._gone())
+        return self._was_ready and self._matched(self.gone())
 
     def _matched(self, absent: frozenset[str]) -> bool:
         a, r = self.architecture, self.recorder
         return (all(pub.get_subscription_count() >= topics.readers(t, a, r, absent) for pub, t in self._writes)
                 and all(sub.get_publisher_count() >= topics.writers(t, a, r, absent) for sub, t in self._reads))
 
-    def _gone(self) -> frozenset[str]:
+    def gone(self) -> frozenset[str]:
         """The table's nodes of this graph that the ROS graph no longer lists."""
         listed = set(self.node.get_node_names())
         return frozenset(topics.table_nodes(self.architecture, self.recorder) - listed - {self.name})

@@ -330,17 +330,24 @@ class BusSchedule:
                 break
         return actions
 
-    def watchdog(self, now: float, handshake_timeout: float, step_timeout: float) -> list[Action]:
+    def watchdog(self, now: float, handshake_timeout: float, step_timeout: float,
+                 gone: frozenset[str] = frozenset()) -> list[Action]:
         """What a stalled run does: an episode whose start some nodes do not answer runs without
         them if they may be missed (PASSIVE, DEGRADABLE), else the run stops; so does a lockstep
-        run with no progress (realtime keeps its own time)."""
+        run with no progress (realtime keeps its own time). `gone`: the graph's nodes the ROS graph
+        no longer lists. A later episode runs at once without missable nodes that are all gone
+        (a dead recorder would otherwise cost the timeout at every start); a node that is listed,
+        such as one restarted to rejoin, gets the timeout to answer."""
         if self.episode is None:
             return []
         if self.handshaking:
-            if now - self.handshake_began <= handshake_timeout:
-                return []
             missing = set(self.missing())
             excusable = PASSIVE | (DEGRADABLE if self.realtime and self.episode_index > 0 else set())
+            if self.episode_index > 0 and missing <= excusable & gone:
+                return ([Note(f"{sorted(missing)} left the ROS graph: episode {self.episode} runs without them")]
+                        + self.excuse(missing, now))
+            if now - self.handshake_began <= handshake_timeout:
+                return []
             late = f"{sorted(missing)} did not answer episode {self.episode}'s start within {handshake_timeout:.0f} s"
             if missing <= excusable:
                 return [Note(f"{late}: it runs without them")] + self.excuse(missing, now)
