@@ -4,7 +4,6 @@ import os
 import pathlib
 import signal
 import subprocess
-import time
 
 import pytest
 
@@ -12,6 +11,7 @@ rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scrip
 
 from flycns_bringup.launcher import find_executable  # noqa: E402
 from flycns_limb.limb_node import node_name  # noqa: E402
+from graph_watch import wait_on_graph  # noqa: E402
 
 POLICY = pathlib.Path(__file__).resolve().parents[2] / "policies" / "full"
 
@@ -22,23 +22,18 @@ def test_a_limb_is_named_after_its_index(cli, name):
     assert node_name(cli) == name
 
 
-def _node_names(wanted: set[str], procs: list[subprocess.Popen], seconds: float = 90.0) -> set[str]:
+def _node_names(wanted: set[str], procs: list[subprocess.Popen]) -> set[str]:
     """The node names on this domain once `wanted` are among them and every limb has started (its
     packet publisher is up: a node stopped while it is still starting may linger), or the time is up."""
-    rclpy.init()
-    node = rclpy.create_node("flycns_test_name_watch")
-    try:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            names = set(node.get_node_names())
-            if wanted <= names and all(node.count_publishers(f"/limb_{i}/ascending") for i in (1, 2)):
-                return names
-            assert all(p.poll() is None for p in procs), "a limb node exited"
-            rclpy.spin_once(node, timeout_sec=0.2)
-        return set(node.get_node_names())
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
+    names: set[str] = set()
+
+    def started(node) -> bool:
+        names.clear()
+        names.update(node.get_node_names())
+        return wanted <= names and all(node.count_publishers(f"/limb_{i}/ascending") for i in (1, 2))
+
+    wait_on_graph(started, procs)
+    return names
 
 
 def test_a_limb_started_with_only_its_index_is_named_limb_n_and_a_remap_still_wins(monkeypatch):
