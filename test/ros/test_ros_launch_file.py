@@ -12,6 +12,7 @@ import types
 
 import pytest
 
+from flycns_bridge import auth
 from flycns_bringup import launcher
 from flycns_bringup.launch_spec import launch_config
 from flycns_bringup.launcher import EXECUTABLES, GraphConfig, node_specs
@@ -53,13 +54,16 @@ def launch_file(monkeypatch):
 
 def _launch(launch_file, **arguments) -> tuple[dict[str, str], list]:
     """The launch's argument values (defaults overridden by `arguments`) and the Nodes it starts."""
-    entities = launch_file["generate_launch_description"]().args[0]
+    return _launch_entities(launch_file["generate_launch_description"]().args[0], **arguments)
+
+
+def _launch_entities(entities: list, **arguments) -> tuple[dict[str, str], list]:
     values = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
     assert set(arguments) <= set(values), f"undeclared {set(arguments) - set(values)}"
     values.update(arguments)
     opaque = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
     assert len(opaque) == 1
-    return values, opaque[0].kwargs["function"](values)
+    return values, opaque[0].kwargs["function"](values, **opaque[0].kwargs["kwargs"])
 
 
 def _start_graph_config(monkeypatch, tmp_path, argv: list[str]) -> GraphConfig:
@@ -125,3 +129,26 @@ def test_every_launched_parameter_is_declared_by_its_node(launch_file, tmp_path)
         module = entry_points[(node.kwargs["package"], node.kwargs["executable"])]
         undeclared = set(node.kwargs["parameters"][0]) - _declared(module)
         assert not undeclared, f"{node.kwargs['name']}: undeclared {undeclared}"
+
+
+def test_the_launch_leaves_its_drawn_key_owner_only_in_out_for_the_audit(launch_file, monkeypatch, tmp_path):
+    monkeypatch.delenv(auth.KEY_ENV, raising=False)
+    monkeypatch.delenv(auth.KEY_FILE_ENV, raising=False)
+    entities = launch_file["generate_launch_description"]().args[0]
+    handed = [e.args for e in entities if type(e).__name__ == "SetEnvironmentVariable"]
+    assert len(handed) == 1 and handed[0][0] == auth.KEY_ENV  # the nodes' key, through their environment
+    _launch_entities(entities, out=str(tmp_path))
+    left = tmp_path / auth.RUN_KEY_FILE
+    assert auth.finished_run_key(tmp_path).hex() == handed[0][1]
+    assert left.stat().st_mode & 0o077 == 0
+
+
+def test_a_key_given_to_the_launch_is_the_runs_and_is_not_replaced(launch_file, monkeypatch, tmp_path):
+    key_file = tmp_path / "given.key"
+    key_file.write_text("ab" * 32)
+    monkeypatch.delenv(auth.KEY_ENV, raising=False)
+    monkeypatch.setenv(auth.KEY_FILE_ENV, str(key_file))
+    entities = launch_file["generate_launch_description"]().args[0]
+    assert not [e for e in entities if type(e).__name__ == "SetEnvironmentVariable"]
+    _launch_entities(entities, out=str(tmp_path / "out"))
+    assert auth.finished_run_key(tmp_path / "out") == bytes.fromhex("ab" * 32)

@@ -417,13 +417,15 @@ def run(cfg: GraphConfig, on_start: Callable[[list[Proc]], None] | None = None) 
 
 def _leave_run_key(cfg: GraphConfig) -> None:
     """Once every node is gone the key guards nothing; the audit of the run's bag needs it."""
-    if cfg.key is None:
-        return
-    for folder in filter(None, (cfg.out, cfg.record)):
-        if folder.is_dir():
-            path = folder / auth.RUN_KEY_FILE
-            atomic_write(path, lambda f: f.write(cfg.key.hex().encode()))
-            path.chmod(0o600)
+    if cfg.key is not None:
+        leave_run_key(cfg.key, [f for f in (cfg.out, cfg.record) if f is not None and f.is_dir()])
+
+
+def leave_run_key(key: bytes, folders: list[pathlib.Path]) -> None:
+    """Write the run's key as auth.RUN_KEY_FILE into each folder, readable by its owner only."""
+    for folder in folders:
+        path = folder / auth.RUN_KEY_FILE
+        atomic_write(path, lambda f: f.write(key.hex().encode()), mode=0o600)
 
 
 SIM_RESULT, BUS_STATS = "sim_result.json", "bus_stats.npz"

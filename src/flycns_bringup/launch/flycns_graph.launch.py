@@ -8,32 +8,40 @@ record:=FOLDER. The nodes and their parameters come from the definition scripts/
 nor prints its summary and has no timeout; for --rt-priority N, run `ros2 launch --launch-prefix
 'chrt -f N' ...`; --netns and --no-auth have no counterpart. The sim and the bus write their
 results into `out`, as into start_graph's run folder.
-Packets are authenticated under FLYCNS_BUS_KEY: the one in the environment, else a fresh key
-drawn here for this launch (it reaches the nodes through their environment, never a parameter).
+Packets are authenticated under the run's key: FLYCNS_BUS_KEY(_FILE) from the environment, else a
+fresh key drawn here for this launch. It reaches the nodes through their environment, never a
+parameter, and is left as `out`/bus.key (owner-only, as the nodes' environments are) for the
+audit of a bag recorded from this launch: `scripts/audit BAG --key-file OUT/bus.key`.
 """
 import os
 import pathlib
-import secrets
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from flycns_bridge import auth
 from flycns_bringup.launch_spec import LAUNCH_ARGUMENTS, launch_config, launch_nodes
+from flycns_bringup.launcher import leave_run_key
 
 
-def _nodes(context) -> list[Node]:
+def _nodes(context, key: bytes) -> list[Node]:
     """The graph's nodes, once the launch arguments have values (the policy decides the nodes)."""
     values = {name: LaunchConfiguration(name).perform(context) for name in LAUNCH_ARGUMENTS}
     root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
-    return [Node(package=package, executable=executable, name=name, parameters=[params], additional_env=env)
-            for package, executable, name, params, env in launch_nodes(launch_config(values, root))]
+    cfg = launch_config(values, root)
+    nodes = [Node(package=package, executable=executable, name=name, parameters=[params], additional_env=env)
+             for package, executable, name, params, env in launch_nodes(cfg)]
+    leave_run_key(key, [cfg.out])  # launch_nodes made the folder
+    return nodes
 
 
 def generate_launch_description() -> LaunchDescription:
-    key = [] if os.environ.get("FLYCNS_BUS_KEY") or os.environ.get("FLYCNS_BUS_KEY_FILE") \
-        else [SetEnvironmentVariable("FLYCNS_BUS_KEY", secrets.token_hex(32))]
+    given = auth.key_from_env()
+    key = given or auth.new_key()
+    drawn = [] if given else [SetEnvironmentVariable(auth.KEY_ENV, key.hex())]
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=doc)
-         for name, (default, doc) in LAUNCH_ARGUMENTS.items()] + key + [OpaqueFunction(function=_nodes)])
+         for name, (default, doc) in LAUNCH_ARGUMENTS.items()] + drawn
+        + [OpaqueFunction(function=_nodes, kwargs={"key": key})])
