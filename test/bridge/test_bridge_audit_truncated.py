@@ -28,7 +28,7 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
-            lagging: bool = False, complete: bool = False) -> None:
+            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), lagging: bool = False, complete: bool = False) -> None:
     """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
     ack, all four limbs ascending, the bus's stats; then STOP), cut as a recorder would cut it.
 
@@ -42,7 +42,9 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     naming limb 1, refused by any reader. `malformed` steps: 30 bytes of a packet on limb 0's
     topic, which the bus counted as refused. `earlier_rejections`: the bus's total before the
     recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
-    packet's MAC is wrong, and the bus (with the key) refused it. `lagging`: the recorder, busy
+    packet's MAC is wrong, and the bus (with the key) refused it. `forged_stats` steps: after the
+    bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC;
+    `malformed_stats` steps: the bus's stats cut to 20 bytes. `lagging`: the recorder, busy
     starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
     in turn (their stamps say when they were sent; otherwise stamp and log time agree).
     `complete`: the file was closed (Ctrl-C, STOP), else it is what a kill after the last flush
@@ -68,7 +70,6 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
                          ascending_packets=len(counted), ascending_wire_bytes=sum(len(raws[i]) for i in counted),
                          ascending_sent_mask_limbs=[int(i in counted) for i in range(NUM_LIMBS)],
                          rejected_packets=rejected, total_rejected=total_rejected, authenticated=key is not None)
-        stats.header.stamp.sec, stats.header.stamp.nanosec = divmod(_at(step, 8), 1_000_000_000)
         writes = [(f"/limb_{limb}/ascending", raw) for limb, raw in enumerate(raws) if (step, limb) not in lost]
         if step in refused:
             writes.append(("/limb_0/ascending", _packet(step, 1, key, stamp_ns=_at(step, 6))))
@@ -77,13 +78,19 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
         if late and step == FIRST and start == "before the stats":
             writes = writes[2:]
         elif late and step == FIRST:
-            writes = writes[1:] + [(STATS_TOPIC, serialize_message(stats))]
+            writes = writes[1:] + [(STATS_TOPIC, _control(stats, key, _at(step, 8)))]
         elif step == STEPS - 1 and end == "before the stats":
             writes = writes[:2]
         elif step == STEPS - 1 and end == "before the last packet":
-            writes = writes[:3] + [(STATS_TOPIC, serialize_message(stats))]
+            writes = writes[:3] + [(STATS_TOPIC, _control(stats, key, _at(step, 8)))]
         else:
-            writes.append((STATS_TOPIC, serialize_message(stats)))
+            writes.append((STATS_TOPIC, _control(stats, key, _at(step, 8))))
+        if step in malformed_stats:
+            writes = [(t, raw[:20] if t == STATS_TOPIC else raw) for t, raw in writes]
+        if step in forged_stats:
+            forged = BusStats(episode=0, step=step, total_rejected=total_rejected, authenticated=key is not None)
+            forged.mac = np.full(8, 0xAA, np.uint8)
+            writes.append((STATS_TOPIC, _control(forged, None, _at(step, 9))))
         sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step)
         sent = [(ACK_TOPIC, _control(sensed, key, _at(step)))] + writes
         if lagging and step < first + LAG:
@@ -280,12 +287,28 @@ def test_with_the_run_s_key_file_the_audit_checks_macs_and_says_where_the_key_ca
     assert not report["ended_before_stop"] and report["forged_slots"] == 0
 
 
+def test_forged_bus_stats_are_refused_with_the_key_and_fool_the_audit_without_it(tmp_path, monkeypatch):
+    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
+        monkeypatch.delenv(name, raising=False)
+    _record(tmp_path / "bag", end="at the stop", key=KEY, forged_stats={4}, complete=True)
+    keyed = audit(tmp_path / "bag", KEY)
+    assert keyed["forged_stats"] == 1 and keyed["stats_messages"] == STEPS and keyed["matches_bus_stats"]
+    unkeyed = audit(tmp_path / "bag")
+    assert unkeyed["forged_stats"] == 0 and _steps(unkeyed) == [4]  # the forged count replaced the bus's
+
+
+def test_malformed_bus_stats_are_counted_not_a_crash(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", malformed_stats={6}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["forged_stats"] == 1 and _steps(report) == [6]  # its packets, and no stats of the bus
+
+
 def test_with_the_wrong_key_no_slot_counts_and_every_packet_is_refused(tmp_path):
     _record(tmp_path / "bag", end="at the stop", key=KEY, complete=True)
     report = audit(tmp_path / "bag", bytes(32))
     assert report["forged_slots"] == 2 and report["ended_before_stop"]  # its STOP is no evidence
-    assert report["reject_reasons"] == {"unauthenticated": NUM_LIMBS * STEPS} and len(report["mismatches"]) == STEPS
-    assert report["truncated_steps"] == 0 and not report["matches_bus_stats"]
+    assert report["reject_reasons"] == {"unauthenticated": NUM_LIMBS * STEPS} and report["forged_stats"] == STEPS
+    assert report["stats_messages"] == 0 and not report["matches_bus_stats"]  # nothing was compared
 
 
 def test_a_bad_key_file_is_refused_before_the_audit(tmp_path, capsys):

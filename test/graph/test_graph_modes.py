@@ -170,7 +170,7 @@ def test_scripts_record_joins_a_running_graph_and_its_bag_audits_as_begun_late(t
     assert report["mac_checked"] and report["matches_bus_stats"], report["mismatches"]
     assert report["began_after_start_of_episodes"] == [0] and not report["ended_before_stop"]
     assert report["truncated_at_end"] == 0 and report["whole_steps"] > 100
-    assert report["forged_slots"] == 0 and report["rejected"] == 0
+    assert report["forged_slots"] == 0 and report["forged_stats"] == 0 and report["rejected"] == 0  # the bus signs its stats
 
 
 def test_rt_priority_puts_every_node_under_sched_fifo_or_refuses_before_starting(tmp_path):

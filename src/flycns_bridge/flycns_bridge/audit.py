@@ -85,10 +85,12 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
         "reject_reasons": dict(count.meter.reasons),  # bytes that do not decode are among the malformed
         "forged_slots": coverage.refused,
         "stats_messages": len(count.reported),
+        "forged_stats": count.refused_stats,
         "stats_total_rejected": int(last.total_rejected) if last is not None else None,
         "rejected_in_stats_span": span[0] if span else None,
         "stats_rejected_in_span": span[1] if span else None,
-        "matches_bus_stats": not mismatches and (span is None or span[0] == span[1]),
+        # With no genuine /bus/stats there is nothing to match: a wrong key refuses every packet too.
+        "matches_bus_stats": bool(count.reported) and not mismatches and (span is None or span[0] == span[1]),
         "mismatches": mismatches[:20],
     }
     return report
@@ -206,10 +208,11 @@ class Recount:
     """The bag's messages recounted in replay order, as the bus metered them when they crossed DDS."""
 
     def __init__(self, key: bytes | None, coverage: Coverage) -> None:
-        from flycns_msgs.msg import BusPacket, SlotAck
+        from flycns_msgs.msg import BusPacket, BusStats, SlotAck
 
         self.key, self.coverage = key, coverage
-        self.packets, self.acks = wire.codec(BusPacket), wire.codec(SlotAck)
+        self.packets, self.acks, self.stats_codec = wire.codec(BusPacket), wire.codec(SlotAck), wire.codec(BusStats)
+        self.refused_stats = 0  # /bus/stats messages that are not one BusStats or whose MAC fails
         self.meter = BusMeter(self.packets, key)
         self.reported: dict[Key, BusStats] = {}
         self.stats_at: list[tuple[int, BusStats]] = []  # (index in the replay, stats) in order
@@ -232,9 +235,7 @@ class Recount:
         return (self.episodes | {k[0] for k in self.reported}) - self.coverage.began
 
     def add(self, i: int, m: BagMessage) -> None:
-        from rclpy.serialization import deserialize_message
-
-        from flycns_msgs.msg import BusSlot, BusStats, SlotAck
+        from flycns_msgs.msg import BusSlot, SlotAck
 
         if (where := PACKET_CHANNELS.get(m.topic)) is not None:
             self._packet(i, m.data, where)
@@ -246,7 +247,10 @@ class Recount:
                 if self.coverage.realtime:
                     self.current[episode] = self.sensed[episode]
         elif m.topic == STATS_TOPIC:
-            stats = deserialize_message(m.data, BusStats)
+            stats = _genuine(self.stats_codec, m.data, self.key)
+            if stats is None:  # the bus's own statistics verify; these are evidence of nothing
+                self.refused_stats += 1
+                return
             self.reported[(int(stats.episode), int(stats.step))] = stats
             self.stats_at.append((i, stats))
             if not self.coverage.realtime:
@@ -405,6 +409,12 @@ def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
     for d in report["damaged_chunks"]:
         lines.append(f"warning: {d['file']}: the chunk at byte {d['offset']} ({d['bytes']} bytes) {d['why']}: "
                      "its messages are missing from this audit")
+    if report["forged_stats"]:
+        how = "malformed or fail their MAC" if report["mac_checked"] else "malformed"
+        lines.append(f"warning: {report['forged_stats']} /bus/stats messages are {how}: left out of the audit")
+    if not report["stats_messages"]:
+        lines.append("error: the bag holds no genuine /bus/stats: nothing to hold its packets against"
+                     + (" (the wrong key?)" if report["mac_checked"] else ""))
     cut = []
     if report["began_after_start_of_episodes"]:
         cut.append(f"began after episode {', '.join(map(str, report['began_after_start_of_episodes']))} started")

@@ -30,11 +30,14 @@ from .topics import ACK_TOPIC, Kind, ack_topic
 
 # Slots and acks steer the run, states and commands the robot: each carries a MAC over all its
 # bytes (flycns_bridge.auth.sign_raw, checked by the subscriptions). Packets carry one over their
-# freshness and logical content (auth.sign_packet, checked by flycns_bridge.admission); statistics
-# and the viewers' topics are for people, and ROS tools must be able to publish /cmd_vel.
+# freshness and logical content (auth.sign_packet, checked by flycns_bridge.admission). The bus's
+# statistics are signed like slots, for the audit of a bag to tell the bus's count from a forged
+# one (no node acts on them); the viewers' topics are for people, and ROS tools must be able to
+# publish /cmd_vel.
 SIGNED_WHOLE = (Kind.CONTROL, Kind.DATA)
 Signer = Callable[[wire.FlatCodec, bytes, bytes | None], bytes]
-SIGNERS: dict[Kind, Signer] = {Kind.CONTROL: auth.sign_raw, Kind.DATA: auth.sign_raw, Kind.PACKET: auth.sign_packet}
+SIGNERS: dict[Kind, Signer] = {Kind.CONTROL: auth.sign_raw, Kind.DATA: auth.sign_raw, Kind.STATS: auth.sign_raw,
+                               Kind.PACKET: auth.sign_packet}
 STATS_DEPTH = 100  # /bus/stats: a slow listener may lag this many steps before it loses one
 
 def param(node: Node, name: str, default: Any, description: str = "") -> Any:

@@ -38,3 +38,5 @@ float64 budget_bits_per_step
 # not the graph's own (a node name the topic table does not name as the writer, or one too many).
 bool authenticated
 uint8 foreign_publishers
+
+uint8[8] mac           # truncated HMAC-SHA256 of the rest of the message under the run's key (flycns_bridge.auth)
