@@ -11,17 +11,9 @@ POLICIES = pathlib.Path(os.environ.get("FLYCNS_TEST_POLICIES", REPO / "policies"
 
 
 @pytest.fixture(autouse=True, scope="session")
-def private_ros_domain():
-    """Keep these graphs apart from any other graph on this host while the tests run."""
+def needs_rclpy():
+    """The graphs run on the session's private domain (test/conftest.py: private_ros_domain)."""
     pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    yield
-    if old is None:
-        os.environ.pop("ROS_DOMAIN_ID", None)
-    else:
-        os.environ["ROS_DOMAIN_ID"] = old
 
 
 def policy_dir(name: str) -> pathlib.Path:

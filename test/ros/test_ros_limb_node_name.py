@@ -1,6 +1,5 @@
 """A limb node started as the README says (`-p limb:=N`, no remap) is named limb_N, the name the
 topic table gives limb N's writer, so the bus does not count it as a publisher of another graph."""
-import os
 import pathlib
 import signal
 import subprocess
@@ -36,9 +35,7 @@ def _node_names(wanted: set[str], procs: list[subprocess.Popen]) -> set[str]:
     return names
 
 
-def test_a_limb_started_with_only_its_index_is_named_limb_n_and_a_remap_still_wins(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def test_a_limb_started_with_only_its_index_is_named_limb_n_and_a_remap_still_wins():
     exe = find_executable("flycns_limb", "limb_node")
     common = ["-p", f"policy_dir:={POLICY}"]
     procs = [subprocess.Popen([exe, "--ros-args", "-p", "limb:=2", *common], stdout=subprocess.DEVNULL,

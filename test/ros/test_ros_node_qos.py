@@ -27,9 +27,8 @@ THROTTLE, SPREAD_S = "throttled_10000", 0.5
 
 
 @pytest.fixture
-def domain(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def no_profile_env(monkeypatch):
+    """No Fast DDS profile from the environment this test runs in."""
     for name in (qos.PROFILES_ENV, qos.MODE_ENV):
         monkeypatch.delenv(name, raising=False)
 
@@ -60,21 +59,21 @@ def _burst_span(writer: subprocess.Popen) -> float:
     return arrivals[-1] - arrivals[0]
 
 
-def test_a_throttled_qos_on_the_command_line_throttles_the_writer(domain):
+def test_a_throttled_qos_on_the_command_line_throttles_the_writer(no_profile_env):
     assert _burst_span(_writer(["-p", f"qos:={THROTTLE}"])) > SPREAD_S
 
 
-def test_a_throttled_qos_in_a_wildcard_params_file_throttles_the_writer(domain, tmp_path):
+def test_a_throttled_qos_in_a_wildcard_params_file_throttles_the_writer(no_profile_env, tmp_path):
     params = tmp_path / "params.yaml"  # the form ros2 launch writes a node's parameters in
     params.write_text(f"/**:\n  ros__parameters:\n    qos_overrides: {TOPIC}={THROTTLE}\n")
     assert _burst_span(_writer(["--params-file", str(params)])) > SPREAD_S
 
 
-def test_an_unthrottled_writer_delivers_the_burst_at_once(domain):
+def test_an_unthrottled_writer_delivers_the_burst_at_once(no_profile_env):
     assert _burst_span(_writer(["-p", "qos:=reliable"])) < SPREAD_S
 
 
-def test_a_throttle_the_environment_does_not_provide_is_refused_naming_what_to_do(domain, tmp_path):
+def test_a_throttle_the_environment_does_not_provide_is_refused_naming_what_to_do(no_profile_env, tmp_path):
     env = qos.throttle_env({TOPIC: "throttled_20000"}, tmp_path / "other.xml")  # another rate
     writer = _writer(["-p", f"qos:={THROTTLE}"], env)
     out = writer.communicate(timeout=60)[0].decode(errors="replace")

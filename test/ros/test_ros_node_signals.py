@@ -1,6 +1,5 @@
 """A node stopped by SIGTERM (as a supervisor or `kill` stops it) exits as one stopped by a
 signal, status 130, without a traceback."""
-import os
 import pathlib
 import signal
 import subprocess
@@ -15,9 +14,7 @@ from graph_watch import wait_on_graph  # noqa: E402
 POLICY = pathlib.Path(__file__).resolve().parents[2] / "policies" / "full"
 
 
-def test_sigterm_stops_a_running_node_with_status_130_and_no_traceback(monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def test_sigterm_stops_a_running_node_with_status_130_and_no_traceback():
     proc = subprocess.Popen([find_executable("flycns_limb", "limb_node"), "--ros-args", "-p", "limb:=3",
                              "-p", f"policy_dir:={POLICY}"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)

@@ -1,6 +1,5 @@
 """The recorder acts only on slots that pass every node's checks: a forged STOP is recorded but
 does not close the bag; the bus's own STOP does."""
-import os
 import time
 
 import pytest
@@ -22,7 +21,6 @@ KEY = auth.new_key()
 def recorder(tmp_path, monkeypatch):
     """A late-joining recorder (as scripts/record starts it) holding the run's key, and a
     publisher of /bus/slot, on a domain of their own."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(200 + os.getpid() % 30))
     monkeypatch.setenv(auth.KEY_ENV, KEY.hex())
     rclpy.init(args=["--ros-args", "-p", f"bag:={tmp_path / 'bag'}", "-p", "handshake:=false"])
     from flycns_bridge.recorder import RecorderNode
