@@ -42,7 +42,7 @@ def test_graph_reproduces_the_in_process_evaluator(tmp_path, name, mode, record)
     if record:
         stats = np.load(tmp_path / "run" / "bus_stats.npz")
         report = audit(bag)
-        assert report["matches_bus_stats"], report["mismatches"]
+        assert report["matches_bus_stats"], {k: report[k] for k in ("forged_stats", "stats_messages", "mismatches")}
         assert report["truncated"] is None
         assert report["steps"] == STEPS
         assert report["bits_per_step"] == pytest.approx(stats["bits"].sum() / STEPS)

@@ -52,3 +52,36 @@ def test_a_corrupt_checkpoint_is_named_and_the_folder_is_not_touched(tmp_path):
         assert res.returncode != 0 and str(args[0]) in res.stderr and "Traceback" not in res.stderr
     assert "not a readable checkpoint" in _export(bad, folder, "--force").stderr
     assert _snapshot(folder) == before and not (tmp_path / "new").exists()
+
+
+def test_a_checkpoint_is_never_exported_over_its_own_folder_even_with_force(tmp_path):
+    folder = tmp_path / "run"
+    shutil.copytree(SHIPPED, folder)
+    before = _snapshot(folder)
+    for extra in ((), ("--no-checkpoint",)):
+        res = _export(folder / "checkpoint.pt", folder, "--force", *extra)
+        assert res.returncode != 0 and "lies in" in res.stderr and "Traceback" not in res.stderr
+    assert _snapshot(folder) == before
+
+
+def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    from flycns_learning import policy_io
+
+    folder = tmp_path / "pol"
+    shutil.copytree(SHIPPED, folder)
+    before = _snapshot(folder)
+
+    def full_disk(policy, out_dir, manifest):
+        pathlib.Path(out_dir).mkdir(parents=True)
+        (pathlib.Path(out_dir) / "limb.pt").write_bytes(b"half an artifact")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(policy_io, "export_policy", full_disk)
+    try:
+        policy_io.export_checkpoint(SHIPPED / "checkpoint.pt", folder, replace=True)
+    except OSError as exc:
+        assert exc.errno == 28
+    else:
+        raise AssertionError("the export did not fail")
+    assert _snapshot(folder) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]  # no staging folder left behind

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shutil
 
 from flycns_bridge.gating import CREDIT_MODES, GateMode
 from flycns_bridge.methods import method as method_spec
@@ -68,29 +69,42 @@ def manifest_from_checkpoint(ck: dict, gate_mode: str | None = None) -> dict:
 POLICY_FILES = ("manifest.json", "*.pt")  # what an export writes
 
 
-def clear_policy_folder(folder: str | pathlib.Path, replace: bool) -> None:
-    """Make room for an export: a folder already holding a policy is refused (its manifest keeps
-    evaluations a new export would drop) unless `replace`, which removes its manifest and artifacts
-    (a stale checkpoint.pt beside new artifacts would resume something else)."""
-    folder = pathlib.Path(folder)
-    old = sorted(p for pattern in POLICY_FILES for p in folder.glob(pattern))
-    if old and not replace:
-        raise FileExistsError(f"{folder} already holds a policy ({', '.join(p.name for p in old)}); "
-                              "export into a new folder, or replace it (scripts/export_policy --force)")
-    for p in old:
-        p.unlink()
+def policy_files(folder: pathlib.Path) -> list[pathlib.Path]:
+    return sorted(p for pattern in POLICY_FILES for p in folder.glob(pattern))
 
 
 def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_checkpoint: bool = True,
                       replace: bool = False) -> pathlib.Path:
-    """Export a checkpoint to out_dir (see clear_policy_folder for a folder that holds one already);
-    a checkpoint that cannot be read raises CheckpointError before the folder is touched."""
+    """Export a checkpoint to out_dir. A folder already holding a policy is refused (its manifest
+    keeps evaluations a new export would drop) unless `replace`, which removes its manifest and
+    artifacts (a stale checkpoint.pt beside new artifacts would resume something else); a folder
+    holding the checkpoint being exported is refused even so. Everything is written into a staging
+    folder beside out_dir first, so an export that fails (a checkpoint that cannot be read raises
+    CheckpointError, TorchScript, a full disk) leaves out_dir as it was."""
     policy, ck = policy_from_checkpoint(ck_path)
-    clear_policy_folder(out_dir, replace)
+    out = pathlib.Path(out_dir)
+    old = policy_files(out)
+    if old and not replace:
+        raise FileExistsError(f"{out} already holds a policy ({', '.join(p.name for p in old)}); "
+                              "export into a new folder, or replace it (scripts/export_policy --force)")
+    source = pathlib.Path(ck_path).resolve()
+    if any(p.resolve() == source for p in old):
+        raise FileExistsError(f"{ck_path} lies in {out}, which the export would replace: export into another folder")
     man = manifest_from_checkpoint(ck, gate_mode)
-    out = export_policy(policy, out_dir, man)
-    if copy_checkpoint:
-        slim_checkpoint(ck, pathlib.Path(out_dir) / "checkpoint.pt")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = out.parent / f".{out.name}.export-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        export_policy(policy, staging, man)
+        if copy_checkpoint:
+            slim_checkpoint(ck, staging / "checkpoint.pt")
+        out.mkdir(exist_ok=True)
+        for p in old:
+            p.unlink()
+        for p in sorted(staging.iterdir()):
+            os.replace(p, out / p.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return out
 
 
