@@ -143,7 +143,7 @@ def test_the_launch_leaves_its_drawn_key_owner_only_in_out_for_the_audit(launch_
     assert left.stat().st_mode & 0o077 == 0
 
 
-def test_a_key_given_to_the_launch_is_the_runs_and_is_not_replaced(launch_file, monkeypatch, tmp_path):
+def test_a_key_given_to_the_launch_is_the_runs_and_is_copied_nowhere(launch_file, monkeypatch, tmp_path):
     key_file = tmp_path / "given.key"
     key_file.write_text("ab" * 32)
     monkeypatch.delenv(auth.KEY_ENV, raising=False)
@@ -151,4 +151,4 @@ def test_a_key_given_to_the_launch_is_the_runs_and_is_not_replaced(launch_file, 
     entities = launch_file["generate_launch_description"]().args[0]
     assert not [e for e in entities if type(e).__name__ == "SetEnvironmentVariable"]
     _launch_entities(entities, out=str(tmp_path / "out"))
-    assert auth.finished_run_key(tmp_path / "out") == bytes.fromhex("ab" * 32)
+    assert (tmp_path / "out").is_dir() and auth.finished_run_key(tmp_path / "out") is None

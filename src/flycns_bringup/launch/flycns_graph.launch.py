@@ -10,8 +10,9 @@ nor prints its summary and has no timeout; for --rt-priority N, run `ros2 launch
 results into `out`, as into start_graph's run folder.
 Packets are authenticated under the run's key: FLYCNS_BUS_KEY(_FILE) from the environment, else a
 fresh key drawn here for this launch. It reaches the nodes through their environment, never a
-parameter, and is left as `out`/bus.key (owner-only, as the nodes' environments are) for the
-audit of a bag recorded from this launch: `scripts/audit BAG --key-file OUT/bus.key`.
+parameter. A key drawn here is left as `out`/bus.key (owner-only, as the nodes' environments are)
+for the audit of a bag recorded from this launch: `scripts/audit BAG --key-file OUT/bus.key`; a
+key given in the environment is the user's and is not copied anywhere.
 """
 import os
 import pathlib
@@ -26,22 +27,22 @@ from flycns_bringup.launch_spec import LAUNCH_ARGUMENTS, launch_config, launch_n
 from flycns_bringup.launcher import leave_run_key
 
 
-def _nodes(context, key: bytes) -> list[Node]:
+def _nodes(context, drawn_key: bytes | None) -> list[Node]:
     """The graph's nodes, once the launch arguments have values (the policy decides the nodes)."""
     values = {name: LaunchConfiguration(name).perform(context) for name in LAUNCH_ARGUMENTS}
     root = pathlib.Path(os.environ.get("FLYCNS_ROOT", pathlib.Path.cwd()))
     cfg = launch_config(values, root)
     nodes = [Node(package=package, executable=executable, name=name, parameters=[params], additional_env=env)
              for package, executable, name, params, env in launch_nodes(cfg)]
-    leave_run_key(key, [cfg.out])  # launch_nodes made the folder
+    if drawn_key is not None:
+        leave_run_key(drawn_key, [cfg.out])  # launch_nodes made the folder
     return nodes
 
 
 def generate_launch_description() -> LaunchDescription:
-    given = auth.key_from_env()
-    key = given or auth.new_key()
-    drawn = [] if given else [SetEnvironmentVariable(auth.KEY_ENV, key.hex())]
+    drawn = None if auth.key_from_env() else auth.new_key()
+    hand_over = [] if drawn is None else [SetEnvironmentVariable(auth.KEY_ENV, drawn.hex())]
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=doc)
-         for name, (default, doc) in LAUNCH_ARGUMENTS.items()] + drawn
-        + [OpaqueFunction(function=_nodes, kwargs={"key": key})])
+         for name, (default, doc) in LAUNCH_ARGUMENTS.items()] + hand_over
+        + [OpaqueFunction(function=_nodes, kwargs={"drawn_key": drawn})])
