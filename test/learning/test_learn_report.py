@@ -317,3 +317,13 @@ def test_stale_names_the_files_a_changed_manifest_would_rewrite(tmp_path):
     write_policy(policies, "asym_b025", method="asym", evaluation=dict(noise_on=eval_set([0.3])["1000"]))
     assert report.stale(generate()) == [out / "table1.md", out / "table1.csv", out / "validation.md",
                                         out / "validation.csv", readme]
+
+
+def test_a_recipes_training_seeds_are_one_curve_with_their_band_at_the_steps_all_scored():
+    curves = {"flycns_b025_age": [(1, 0.2), (2, 0.4), (3, 0.6)], "flycns_b025_age_s1": [(1, 0.4), (2, 0.8)],
+              "flycns_b025_age_s2": [(1, 0.3), (2, 0.6), (3, 0.9)], "asym_b025": [(1, 0.1)]}
+    groups = report.seed_groups(curves)
+    assert sorted(groups) == ["asym_b025", "flycns_b025_age"] and len(groups["flycns_b025_age"]) == 3
+    steps, mean, low, high = report.seed_band(groups["flycns_b025_age"])
+    assert steps == [1, 2] and low == [0.2, 0.4] and high == [0.4, 0.8]
+    assert mean == pytest.approx([0.3, 0.6])

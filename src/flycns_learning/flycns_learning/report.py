@@ -26,6 +26,7 @@ import io
 import json
 import os
 import pathlib
+import re
 import statistics
 import sys
 from collections.abc import Callable
@@ -500,6 +501,22 @@ def learning_curves(folder: pathlib.Path) -> dict[str, list[tuple[int, float]]]:
     """name -> curve, for the 25 % runs of the three gated methods that have one."""
     paths = sorted(p for m in CURVE_METHODS for p in folder.glob(f"{m}_b025*.csv"))
     return {p.stem: curve for p in paths if (curve := read_curve(p))}
+
+
+def seed_groups(curves: dict[str, list[tuple[int, float]]]) -> dict[str, list[list[tuple[int, float]]]]:
+    """The curves by recipe: a sweep entry's training seeds are its name plus _s1, _s2 (seed 0
+    has no suffix), so flycns_b025_age_s1 joins flycns_b025_age."""
+    groups: dict[str, list[list[tuple[int, float]]]] = {}
+    for name, curve in curves.items():
+        groups.setdefault(re.sub(r"_s\d+$", "", name), []).append(curve)
+    return groups
+
+
+def seed_band(runs: list[list[tuple[int, float]]]) -> tuple[list[int], list[float], list[float], list[float]]:
+    """(steps, mean, min, max) over the seeds, at the steps every seed scored."""
+    common = sorted(set.intersection(*({x for x, _ in run} for run in runs)))
+    values = [[dict(run)[x] for run in runs] for x in common]
+    return common, [sum(v) / len(v) for v in values], [min(v) for v in values], [max(v) for v in values]
 
 
 @dataclass(frozen=True)

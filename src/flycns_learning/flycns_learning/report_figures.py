@@ -6,7 +6,7 @@ import pathlib
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP
 
 from .config import TrainConfig
-from .report import MODES, PAPER_METHOD, REFERENCE, budget_display
+from .report import MODES, PAPER_METHOD, REFERENCE, budget_display, seed_band, seed_groups
 
 LIMBS = ("FR", "FL", "RR", "RL")
 
@@ -75,26 +75,36 @@ def plot_s_vs_bits(rows: list[dict], path: pathlib.Path) -> pathlib.Path:
 
 def plot_learning_curves(curves: dict[str, list[tuple[int, float]]], paper: dict,
                          path: pathlib.Path) -> pathlib.Path:
-    """The trainer's in-training eval_S at 25 % against PPO interactions; the paper's final S as levels."""
+    """The trainer's in-training eval_S at 25 % against PPO interactions, one line per recipe: a
+    recipe trained on several seeds is their mean, with the band between their lowest and highest
+    (report.seed_groups); the paper's final S as levels."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.6))
+    fig, ax = plt.subplots(figsize=(9.5, 4.6))
     seen: dict[str, int] = {}
-    for name, curve in curves.items():
+    for name, runs in seed_groups(curves).items():
         method = name.split("_b", 1)[0]
         k = seen[method] = seen.get(method, -1) + 1
-        steps, s = zip(*curve)
-        ax.plot([x / 1e6 for x in steps], s, color=_color(method), ls=("-", "--", "-.", ":")[k % 4], label=name)
+        steps, mean, low, high = seed_band(runs)
+        x = [n / 1e6 for n in steps]
+        several = len(runs) > 1
+        label = f"{name}: mean of {len(runs)} seeds, band min-max" if several else name
+        ax.plot(x, mean, color=_color(method), ls=("-", "--", "-.", ":")[k % 4], lw=2.0 if several else 1.0,
+                label=label)
+        if several:
+            ax.fill_between(x, low, high, color=_color(method), alpha=0.15, lw=0)
     for method in seen:
         ref = paper.get((method, "0.25", "O"))
         if ref:
             ax.axhline(float(ref["S_mean"]), color=_color(method), lw=0.8, ls=":",
                        label=f"paper {PAPER_METHOD[method]} 25 %, after 206M")
+    ax.set_ylim(top=max(ax.get_ylim()[1], 0.92))  # the paper's FlyCNS level (0.882) clear of the frame
     ax.set_xlabel("PPO interactions (millions; after the warm start)")
     # what runner.py scores eval_S on: the TrainConfig defaults, which scripts/train does not change
     ax.set_ylabel("eval_S (in training, official mode)")
     ax.set_title(f"learning curves at 25 % (sweep/curves)\ny: the trainer's eval_S, official commands, noise on, "
                  f"{TrainConfig.eval_resets} validation resets of seed {TrainConfig.eval_seed}", fontsize=9)
-    ax.legend(fontsize=8)
+    # beside the axes: inside, a dozen entries hid the curves
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
