@@ -14,6 +14,7 @@ from flycns_bridge.schedule import (
     StopRun,
     WakeTicks,
     parse_episodes,
+    realtime_timing,
 )
 
 MODULAR = {"sim", "coordinator", *(f"limb_{i}" for i in range(NUM_LIMBS))}
@@ -216,3 +217,18 @@ def test_a_lockstep_run_without_progress_stops_with_whose_report_it_waits_for():
 def test_episode_ids_that_are_not_ids_or_ranges_are_refused_with_the_part_named(text, match):
     with pytest.raises(ValueError, match=match):
         parse_episodes(text)
+
+
+def test_the_realtime_timing_is_the_period_and_the_slots_offsets_within_it():
+    assert realtime_timing() == (0.02, 0.3, 0.6)
+    assert realtime_timing("100", "0.25", act_offset="0.5") == (0.01, 0.25, 0.5)  # as parameters arrive
+
+
+@pytest.mark.parametrize("timing, match", [
+    ({"rate_hz": 0}, "rate_hz 0.0: must be positive"), ({"rate_hz": "inf"}, "rate_hz inf"),
+    ({"rate_hz": "nan"}, "rate_hz nan"), ({"rate_hz": "fast"}, "rate_hz='fast'"),
+    ({"descend_offset": 0.7}, "descend_offset 0.7, act_offset 0.6"), ({"act_offset": 1.0}, "act_offset 1.0"),
+    ({"descend_offset": 0.0}, "need 0 < descend < act < 1")])
+def test_realtime_timing_the_bus_cannot_run_with_is_refused_naming_the_parameter(timing, match):
+    with pytest.raises(ValueError, match=match):
+        realtime_timing(**timing)

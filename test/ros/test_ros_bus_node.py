@@ -1,4 +1,7 @@
-"""The bus node's own checks, driven by hand (no other process, no spinning)."""
+"""The bus node's own checks, driven by hand (no other process, no spinning), and what it refuses
+to start with."""
+import subprocess
+
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
@@ -6,6 +9,7 @@ from flycns_msgs.msg import BusSlot, SlotAck  # noqa: E402
 
 from flycns_bridge.bus_node import BusNode  # noqa: E402
 from flycns_bridge.schedule import parse_episodes  # noqa: E402
+from flycns_bringup.launcher import find_executable  # noqa: E402
 
 
 @pytest.fixture
@@ -41,3 +45,11 @@ def test_the_schedule_s_phases_are_the_slot_message_s():
     from flycns_bridge.bus_spec import Phase
 
     assert {p.name: int(p) for p in Phase} == {p.name: getattr(BusSlot, f"PHASE_{p.name}") for p in Phase}
+
+
+@pytest.mark.parametrize("param, named", [("rate_hz:=0", "rate_hz 0.0: must be positive"),
+                                          ("descend_offset:=0.7", "descend_offset 0.7, act_offset 0.6")])
+def test_a_bus_given_realtime_timing_it_cannot_run_refuses_to_start_naming_it(param, named):
+    bus_node = find_executable("flycns_bridge", "bus_node")  # as `ros2 run flycns_bridge bus_node` starts it
+    done = subprocess.run([bus_node, "--ros-args", "-p", param], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and f"cannot start: bus {named}" in done.stderr, done.stderr

@@ -106,10 +106,12 @@ def test_a_throttled_node_is_launched_with_its_profile_file(launch_file, tmp_pat
     assert profile.parent == tmp_path and "/limb_2/ascending" in profile.read_text()
 
 
-@pytest.mark.parametrize("argument", [{"timing": "realtim"}, {"qos_overrides": "/bus/slot=best_effort"},
-                                      {"noise": "maybe"}])
-def test_a_bad_launch_argument_is_refused_before_any_node_starts(launch_file, tmp_path, argument):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize("argument, match", [
+    ({"timing": "realtim"}, "realtim"), ({"qos_overrides": "/bus/slot=best_effort"}, "keeps its own QoS"),
+    ({"noise": "maybe"}, "not true or false"), ({"steps": "0"}, "must be at least 1"),
+    ({"episodes": "7-0"}, "runs backwards")])
+def test_a_bad_launch_argument_is_refused_before_any_node_starts(launch_file, tmp_path, argument, match):
+    with pytest.raises(ValueError, match=match):
         _launch(launch_file, out=str(tmp_path), **argument)
 
 

@@ -19,7 +19,7 @@ from . import schedule, topics, wire
 from .bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS, Direction, Phase
 from .metering import StepStats, stats_fields, write_history
 from .node_common import Wiring, param, spin
-from .schedule import BusSchedule, parse_episodes
+from .schedule import ACT_OFFSET, DESCEND_OFFSET, RATE_HZ, BusSchedule, parse_episodes, realtime_timing
 from .watch import WATCH_PERIOD_S, BusWatch
 
 _ROLE_NAMES = {SlotAck.ROLE_SIM: "sim", SlotAck.ROLE_COORDINATOR: "coordinator",
@@ -35,9 +35,10 @@ class BusNode(Node):
         episodes = parse_episodes(param(self, "episodes", "0", "episode ids to run, e.g. 0-7"))
         self.steps = int(param(self, "steps", 1000, "control steps per episode (realtime ticks)"))
         self.budget = float(param(self, "budget_fraction", 0.0, "nominal budget as a fraction of 8224 (stats only)"))
-        self.period = 1.0 / float(param(self, "rate_hz", 50.0, "realtime control rate"))
-        self.descend_at = float(param(self, "descend_offset", 0.3, "realtime: ascending slot closes at this fraction"))
-        self.act_at = float(param(self, "act_offset", 0.6, "realtime: descending slot closes at this fraction"))
+        self.period, self.descend_at, self.act_at = realtime_timing(
+            param(self, "rate_hz", RATE_HZ, "realtime control rate"),
+            param(self, "descend_offset", DESCEND_OFFSET, "realtime: ascending slot closes at this fraction"),
+            param(self, "act_offset", ACT_OFFSET, "realtime: descending slot closes at this fraction"))
         self.timeout = float(param(self, "step_timeout", 10.0, "lockstep: seconds without progress before giving up"))
         self.handshake_timeout = float(param(self, "handshake_timeout", 10.0,
                                              "seconds an episode waits for its nodes to answer; then realtime "

@@ -22,6 +22,7 @@ phase hear its acks too, so each closes its own slot as soon as every sender has
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .bus_spec import ALL_LIMBS, NUM_LIMBS, Direction, Phase
@@ -36,6 +37,26 @@ from .topics import LIMBS
 INCOMPLETE_CLOSE_S = 2.0
 STALE_DEADLINE_STEPS = 3  # realtime: deadlines older than this many steps are forgotten
 FUTURE_STEPS = 2  # how far ahead of the sim's last report a packet may be (reports of writers are unordered)
+# The bus's realtime timing (its parameters' defaults): the control rate, and where in each period
+# the ascending and the descending slots close, as fractions of the period.
+RATE_HZ, DESCEND_OFFSET, ACT_OFFSET = 50.0, 0.3, 0.6
+
+
+def realtime_timing(rate_hz: float | str = RATE_HZ, descend_offset: float | str = DESCEND_OFFSET,
+                    act_offset: float | str = ACT_OFFSET) -> tuple[float, float, float]:
+    """(period s, descend offset, act offset) of the bus's realtime parameters; ValueError naming
+    the parameter the bus cannot run with (the bus node and start_graph both check here)."""
+    try:
+        rate, descend, act = float(rate_hz), float(descend_offset), float(act_offset)
+    except ValueError as exc:
+        raise ValueError(f"bus parameters rate_hz={rate_hz!r}, descend_offset={descend_offset!r}, "
+                         f"act_offset={act_offset!r}: {exc}") from None
+    if not 0 < rate < math.inf:  # 0 would divide by zero, infinity give a period of 0
+        raise ValueError(f"bus rate_hz {rate}: must be positive")
+    if not 0 < descend < act < 1:
+        raise ValueError(f"bus descend_offset {descend}, act_offset {act}: "
+                         "need 0 < descend < act < 1 (fractions of the period)")
+    return 1.0 / rate, descend, act
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,9 @@ from .bus_spec import NUM_LIMBS, Direction, Phase
 
 LIMBS = tuple(f"limb_{i}" for i in range(NUM_LIMBS))
 ARCHITECTURES = ("modular", "central")
+# The other choices of a graph, defined once for the nodes, scripts/start_graph and the launch file.
+TIMINGS = ("lockstep", "realtime")
+COMMAND_SOURCES = ("official", "scripted", "cmd_vel")  # what drives the sim's velocity command
 RECORDER_SCOPES = ("none", "bus", "all")
 _NODES = {"modular": ("sim", *LIMBS, "coordinator"), "central": ("sim", "central")}
 _ANY_NODE = ("sim", *LIMBS, "coordinator", "central")

@@ -6,17 +6,17 @@ from __future__ import annotations
 
 import pathlib
 
-from flycns_bridge import qos as qos_names
+from flycns_bridge.topics import COMMAND_SOURCES, TIMINGS
 
-from .launcher import EXECUTABLES, GraphConfig, default_policy, node_specs, throttle_env
+from .launcher import EXECUTABLES, GraphConfig, check_config, default_policy, node_specs, throttle_env
 
 # The arguments of `ros2 launch flycns_bringup flycns_graph.launch.py`: start_graph's options under
 # the names of the old launch file, with start_graph's defaults (test_ros_launch_file holds them
 # to launcher.main's), as name -> (default, description).
 LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "policy_dir": ("", "exported policy folder (empty: the one policies/DEFAULT names)"),
-    "timing": ("lockstep", "lockstep | realtime"),
-    "command_source": ("official", "official | scripted | cmd_vel"),
+    "timing": ("lockstep", " | ".join(TIMINGS)),
+    "command_source": ("official", " | ".join(COMMAND_SOURCES)),
     "episodes": ("0-7", "episode (reset) ids: 0-7 is the paper's 8 resets"),
     "steps": ("1000", "control steps per episode"),
     "seed": ("0", "environment seed"),
@@ -29,7 +29,7 @@ LAUNCH_ARGUMENTS: dict[str, tuple[str, str]] = {
     "record_all": ("false", "record every topic, not only the bus"),
     "out": ("", "folder for the sim's and the bus's files (empty: runs/graph)"),
 }
-_LAUNCH_CHOICES = {"timing": ("lockstep", "realtime"), "command_source": ("official", "scripted", "cmd_vel")}
+_LAUNCH_CHOICES = {"timing": TIMINGS, "command_source": COMMAND_SOURCES}
 
 
 def launch_config(values: dict[str, str], root: pathlib.Path) -> GraphConfig:
@@ -60,8 +60,7 @@ def launch_config(values: dict[str, str], root: pathlib.Path) -> GraphConfig:
 def launch_nodes(cfg: GraphConfig) -> list[tuple[str, str, str, dict[str, object], dict[str, str]]]:
     """(package, executable, node name, parameters, environment additions) of every node the launch
     file starts: node_specs's nodes and parameters, and each node's throttle profile file."""
-    qos_names.parse_profile(cfg.qos)  # as start_graph checks them, before anything starts
-    qos_names.parse_overrides(cfg.qos_overrides)
+    check_config(cfg)  # what start_graph refuses before anything starts
     cfg.out.mkdir(parents=True, exist_ok=True)
     return [(*EXECUTABLES[role], name, params, throttle_env(cfg, name, params))
             for name, role, params in node_specs(cfg)]

@@ -28,7 +28,8 @@ from flycns_bridge.files import atomic_write
 from flycns_bridge.link_faults import parse_link_faults
 from flycns_bridge.bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
 from flycns_bridge.policy import load_policy
-from flycns_bridge.schedule import parse_episodes
+from flycns_bridge.schedule import parse_episodes, realtime_timing
+from flycns_bridge.topics import COMMAND_SOURCES, TIMINGS
 
 # package, executable: what `ros2 run` would start.
 EXECUTABLES = {
@@ -123,10 +124,6 @@ def cpu_ms_per_step(procs: list[Proc], close_times: np.ndarray) -> dict:
     return out
 
 
-TIMINGS = ("lockstep", "realtime")
-COMMAND_SOURCES = ("official", "scripted", "cmd_vel")
-
-
 def check_config(cfg: GraphConfig) -> None:
     """Raise ValueError naming the option, before anything starts: a value the nodes would only
     refuse once seven processes are up (or that would stall the run until --timeout)."""
@@ -151,17 +148,9 @@ def check_config(cfg: GraphConfig) -> None:
 
 
 def _check_bus_params(params: dict[str, str]) -> None:
-    """The bus's realtime parameters, if given: a rate of 0 would divide by zero in the bus."""
-    try:
-        rate = float(params.get("rate_hz", 50.0))
-        descend, act = float(params.get("descend_offset", 0.3)), float(params.get("act_offset", 0.6))
-    except ValueError as exc:
-        raise ValueError(f"bus parameters {params}: {exc}") from None
-    if not rate > 0:
-        raise ValueError(f"bus rate_hz {rate}: must be positive")
-    if not 0 < descend < act < 1:
-        raise ValueError(f"bus descend_offset {descend}, act_offset {act}: "
-                         "need 0 < descend < act < 1 (fractions of the period)")
+    """The bus's realtime parameters, if given, as the bus checks them when it starts."""
+    realtime_timing(**{name: params[name] for name in ("rate_hz", "descend_offset", "act_offset")
+                       if name in params})
 
 
 def check_bag_folder(record: pathlib.Path, out: pathlib.Path) -> None:
@@ -536,8 +525,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="start_graph", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", type=pathlib.Path, help="policy folder (default: the shipped default)")
-    ap.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--commands", choices=("official", "scripted", "cmd_vel"), default="official")
+    ap.add_argument("--timing", choices=TIMINGS, default="lockstep")
+    ap.add_argument("--commands", choices=COMMAND_SOURCES, default="official")
     ap.add_argument("--episodes", default="0-7", help="episode (reset) ids: 0-7 is the paper's 8 resets")
     ap.add_argument("--steps", type=int, default=1000, help="control steps per episode")
     ap.add_argument("--seed", type=int, default=0)

@@ -26,19 +26,18 @@ from flycns_bridge import state_msgs
 from flycns_bridge.files import atomic_write
 from flycns_bridge.bus_spec import JOINTS_PER_LIMB, NUM_LIMBS
 from flycns_bridge.node_common import BusReporter, Wiring, param, spin, stamp
-from flycns_bridge.topics import ARCHITECTURES, BODY_TOPIC, SENSE_SLOT_TOPIC, SLOT_TOPIC, limb_topic
+from flycns_bridge.topics import (ARCHITECTURES, BODY_TOPIC, COMMAND_SOURCES, SENSE_SLOT_TOPIC, SLOT_TOPIC,
+                                  limb_topic)
 from flycns_sim import viewer
 from flycns_sim.episode import EpisodeRecorder, episode_env
 from flycns_sim.latency import SenseActClock
 from flycns_sim.observation import split_observation
 
-COMMAND_SOURCES = ("official", "scripted", "cmd_vel")
-
 
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim")
-        self.source = param(self, "command_source", "official", "official | scripted | cmd_vel")
+        self.source = param(self, "command_source", "official", " | ".join(COMMAND_SOURCES))
         if self.source not in COMMAND_SOURCES:
             raise ValueError(f"command_source {self.source!r} is not one of {COMMAND_SOURCES}")
         self.steps = int(param(self, "steps", 1000, "control steps per episode"))
