@@ -3,7 +3,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from flycns_bridge import qos
+from flycns_bridge import qos, topics
 
 NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
@@ -74,6 +74,27 @@ def test_a_throttled_default_covers_only_the_packet_topics_the_node_writes():
     assert qos.written_profiles("limb_2", "reliable", {"/limb_2/command": "throttled_20000",
                                                        "/limb_1/ascending": "throttled_20000"}) == {
         "/limb_2/command": "throttled_20000"}
+
+
+def test_a_throttled_qos_limits_the_packet_topics_and_leaves_the_data_topics_reliable():
+    assert qos.topic_profile("/limb_0/ascending", "throttled_40000", {}) == "throttled_40000"
+    assert qos.topic_profile("/limb_0/state", "throttled_40000", {}) == "reliable"
+    assert qos.topic_profile("/limb_0/state", "throttled_40000", {"/limb_0/state": "throttled_20000"}) == \
+        "throttled_20000"
+    assert qos.topic_profile("/limb_0/state", "best_effort", {}) == "best_effort"
+    assert qos.topic_profile("/bus/slot", "best_effort", {}) == "reliable"
+
+
+@pytest.mark.parametrize("default, overrides", [("throttled_40000", {}), ("best_effort", {}),
+                                                ("reliable", {"/limb_2/command": "throttled_20000"}),
+                                                ("throttled_40000", {"/body/state": "throttled_20000"})])
+def test_every_topic_a_node_wires_throttled_is_in_its_profile_file(default, overrides):
+    for node in topics.table_nodes("modular", "all") | topics.table_nodes("central"):
+        wired = {t: qos.topic_profile(t, default, overrides) for t in topics.written_by(node)
+                 if topics.BY_NAME[t].kind in qos.OVERRIDABLE}
+        throttled = {t: p for t, p in wired.items() if qos.parse_profile(p).bytes_per_second}
+        in_file = qos.written_profiles(node, default, overrides)
+        assert {t: p for t, p in in_file.items() if qos.parse_profile(p).bytes_per_second} == throttled, node
 
 
 def test_a_throttle_is_in_force_only_where_the_environment_names_its_flow_controller(tmp_path):

@@ -1,4 +1,5 @@
-"""A node given a throttled QoS by name gets the throttle, however it is started, or refuses to start.
+"""A node given a throttled QoS by name gets the throttle, however it is started, or refuses to start;
+its data topics, which the throttle does not cover, are wired reliable.
 
 The writer is a real process started as a graph node is (node_common.spin, parameters on its
 command line, no launcher): it sends a burst of packets, and the flow controller of a throttle
@@ -14,8 +15,10 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
 from flycns_msgs.msg import BusPacket  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 
 from flycns_bridge import qos  # noqa: E402
+from flycns_bridge.node_common import Wiring  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 sys.path.insert(0, str(HERE))
@@ -79,3 +82,14 @@ def test_a_throttle_the_environment_does_not_provide_is_refused_naming_what_to_d
     out = writer.communicate(timeout=60)[0].decode(errors="replace")
     assert writer.returncode == 2, out
     assert f"{TOPIC}={THROTTLE}" in out and qos.PROFILES_ENV in out and "--ros-args -p qos:=" in out
+
+
+def test_under_a_throttled_qos_the_sim_wires_its_data_topics_reliable(no_profile_env):
+    rclpy.init()
+    node = rclpy.create_node("flycns_test_sim", parameter_overrides=[Parameter("qos", value="throttled_40000")])
+    try:
+        wiring = Wiring(node, "sim", "modular")  # it writes no packet topic: no profile file to refuse
+        assert {wiring.profile(t).name for t in ("/limb_0/state", "/body/state", "/limb_0/command")} == {"reliable"}
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()

@@ -63,7 +63,8 @@ def param(node: Node, name: str, default: Any, description: str = "") -> Any:
 
 
 class QosChooser:
-    """QoS by name: the node's `qos` parameter, overridden per topic by `qos_overrides`."""
+    """QoS by name: the node's `qos` parameter, overridden per topic by `qos_overrides`, as
+    flycns_bridge.qos.topic_profile applies them."""
 
     def __init__(self, node: Node) -> None:
         self.default = param(node, "qos", qos_names.DEFAULT_PROFILE,
@@ -73,10 +74,7 @@ class QosChooser:
         qos_names.parse_profile(self.default)
 
     def name(self, topic: str) -> str:
-        return self.overrides.get(topic, self.default)
-
-    def __call__(self, topic: str):
-        return qos_names.qos_profile(self.name(topic))
+        return qos_names.topic_profile(topic, self.default, self.overrides)
 
 
 class FlatPublisher:
@@ -240,9 +238,7 @@ class Wiring:
         self._was_ready = False  # before the first start every node of the table is waited for
 
     def profile(self, topic: str) -> qos_names.ProfileSpec:
-        # Slots, acks and statistics must never be lost, whatever the data topics use.
-        kind = topics.BY_NAME[topic].kind
-        return qos_names.parse_profile("reliable" if kind in (Kind.CONTROL, Kind.STATS) else self.choose.name(topic))
+        return qos_names.parse_profile(self.choose.name(topic))
 
     def qos(self, topic: str):
         profile = qos_names.qos_profile(self.profile(topic).name)

@@ -6,9 +6,11 @@ Profile names, selectable per node (parameter `qos`) or per topic (`qos_override
   throttled_<BPS>     reliable, published through a Fast DDS flow controller that lets at most
                       BPS bytes per second onto the wire (e.g. throttled_20000)
 
-`qos` sets the bus topics (the packet topics; a node also uses it for the data topics it wires);
-`qos_overrides` sets any packet or data topic of the topic table. Slots, acks and statistics are
-always reliable, and the viewer topics keep their own QoS, so overriding them is refused.
+`qos` sets the bus topics (the packet topics; a node also uses it for the data topics it wires,
+except a throttle, which is the bus's: under one, the data topics are reliable); `qos_overrides`
+sets any packet or data topic of the topic table, a throttle included. Slots, acks and
+statistics are always reliable, and the viewer topics keep their own QoS, so overriding them is
+refused.
 
 A throttle is not expressible in rclpy QoS: Fast DDS reads it from an XML profile file named by
 FASTRTPS_DEFAULT_PROFILES_FILE when the process creates its DDS participant, and its writers
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 from typing import Mapping
 from xml.sax.saxutils import escape
 
-from .topics import BY_NAME, PACKET_TOPICS, Kind, written_by
+from .topics import BY_NAME, Kind, written_by
 
 DEFAULT_PROFILE = "reliable"
 # A period short enough that a 20 ms control step sees a smooth rate, long enough that one
@@ -115,15 +117,27 @@ def _check_overridable(topic: str) -> None:
                          f"only {kinds} topics take an override")
 
 
+def topic_profile(topic: str, default: str, overrides: Mapping[str, str]) -> str:
+    """The profile a node wires `topic` with under `qos` (`default`) and `qos_overrides`.
+
+    A throttled default limits the bus, i.e. the packet topics; the data topics, the sim's
+    local wiring, then stay reliable (an override may still throttle one). Slots, acks and
+    statistics are always reliable."""
+    kind = BY_NAME[topic].kind
+    if kind in (Kind.CONTROL, Kind.STATS):
+        return DEFAULT_PROFILE
+    if topic in overrides:
+        return overrides[topic]
+    if kind is not Kind.PACKET and parse_profile(default).bytes_per_second:
+        return DEFAULT_PROFILE
+    return default
+
+
 def written_profiles(node: str, default: str, overrides: Mapping[str, str]) -> dict[str, str]:
-    """The profile of each topic node `node` (a topic-table name) writes that `qos` (`default`, on
-    the packet topics) or `qos_overrides` sets: what its Fast DDS profile file must carry."""
-    profiles = dict(overrides)
-    if parse_profile(default).bytes_per_second:
-        for topic in PACKET_TOPICS:
-            profiles.setdefault(topic, default)
-    written = written_by(node)
-    return {t: p for t, p in profiles.items() if t in written and BY_NAME[t].kind in OVERRIDABLE}
+    """The profile of each topic node `node` (a topic-table name) writes that `qos` (`default`) or
+    `qos_overrides` sets, as topic_profile wires it: what its Fast DDS profile file must carry."""
+    wired = {t: topic_profile(t, default, overrides) for t in written_by(node) if BY_NAME[t].kind in OVERRIDABLE}
+    return {t: p for t, p in wired.items() if t in overrides or parse_profile(p).bytes_per_second}
 
 
 def provided_throttles(xml_path: str | pathlib.Path) -> dict[str, tuple[int, int]]:
