@@ -5,6 +5,7 @@ Imported only by the ROS nodes (it needs rclpy); the logic they wrap lives in RO
 """
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
 import heapq
@@ -441,49 +442,57 @@ def spin(node_factory: Callable[[], Node], args: list[str] | None = None, graph_
     # A crash in a C extension (rclpy's executor, MuJoCo, torch) then leaves every thread's Python
     # stack in the node's log, which the launcher quotes when it reports the node's death.
     faulthandler.enable()
-    profiles_file = prepare_throttle(graph_name, args) if graph_name else None
-    rclpy.init(args=args)
-    node = None
-    try:
+    # Every step of the clean-up runs, in reverse, even if an earlier one raises: a node whose
+    # close() fails is still destroyed, rclpy still shut down, its profile file still removed.
+    with contextlib.ExitStack() as cleanup:
         try:
-            node = node_factory()
-        except Exception as exc:  # bad parameter, missing or corrupt policy, unusable folder
-            if not rclpy.ok():  # a signal during start-up, not a reason the node cannot start
-                return 130
-            print(f"[flycns] cannot start: {exc}", file=sys.stderr)
-            return 2
-        from rclpy.clock import Clock, ClockType
-        from rclpy.experimental import EventsExecutor
-        from rclpy.task import Future
+            return _start_and_spin(node_factory, args, graph_name, cleanup)
+        except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT, or SIGTERM through rclpy's handler
+            return 130
 
-        executor = EventsExecutor()
-        executor.add_node(node)
-        # The policy, torch and rclpy leave some 10^5 long-lived objects that the cyclic collector
-        # would otherwise rescan at each full collection the control loop's small allocations
-        # trigger (a few per cent of a limb's CPU under perf): move them out of its reach.
-        gc.freeze()
-        # The executor's own loop runs the callbacks; a Python loop around spin_once costs a few
-        # per cent of a node's CPU in its checks. A slow timer watches for the node to finish.
-        done = Future()
 
-        def watch() -> None:
-            if getattr(node, "finished", False) and not done.done():
-                done.set_result(None)
-                executor.wake()
+def _shutdown() -> None:
+    if rclpy.ok():  # a signal handler may have shut rclpy down already
+        rclpy.shutdown()
 
-        node.create_timer(FINISH_POLL_S, watch, clock=Clock(clock_type=ClockType.STEADY_TIME))  # sim time may stop
-        while rclpy.ok() and not done.done():
-            executor.spin_until_future_complete(done, 1.0)
-        return int(getattr(node, "exit_code", 0)) if done.done() else 130
-    except (KeyboardInterrupt, ExternalShutdownException):  # SIGINT, or SIGTERM through rclpy's handler
-        return 130
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close:
-                close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-        if profiles_file is not None:
-            profiles_file.unlink(missing_ok=True)
+
+def _start_and_spin(node_factory: Callable[[], Node], args: list[str] | None, graph_name: str | None,
+                    cleanup: contextlib.ExitStack) -> int:
+    profiles_file = prepare_throttle(graph_name, args) if graph_name else None
+    if profiles_file is not None:
+        cleanup.callback(profiles_file.unlink, missing_ok=True)
+    rclpy.init(args=args)
+    cleanup.callback(_shutdown)
+    try:
+        node = node_factory()
+    except Exception as exc:  # bad parameter, missing or corrupt policy, unusable folder
+        if not rclpy.ok():  # a signal during start-up, not a reason the node cannot start
+            return 130
+        print(f"[flycns] cannot start: {exc}", file=sys.stderr)
+        return 2
+    cleanup.callback(node.destroy_node)
+    if getattr(node, "close", None):
+        cleanup.callback(node.close)
+    from rclpy.clock import Clock, ClockType
+    from rclpy.experimental import EventsExecutor
+    from rclpy.task import Future
+
+    executor = EventsExecutor()
+    executor.add_node(node)
+    # The policy, torch and rclpy leave some 10^5 long-lived objects that the cyclic collector
+    # would otherwise rescan at each full collection the control loop's small allocations
+    # trigger (a few per cent of a limb's CPU under perf): move them out of its reach.
+    gc.freeze()
+    # The executor's own loop runs the callbacks; a Python loop around spin_once costs a few
+    # per cent of a node's CPU in its checks. A slow timer watches for the node to finish.
+    done = Future()
+
+    def watch() -> None:
+        if getattr(node, "finished", False) and not done.done():
+            done.set_result(None)
+            executor.wake()
+
+    node.create_timer(FINISH_POLL_S, watch, clock=Clock(clock_type=ClockType.STEADY_TIME))  # sim time may stop
+    while rclpy.ok() and not done.done():
+        executor.spin_until_future_complete(done, 1.0)
+    return int(getattr(node, "exit_code", 0)) if done.done() else 130
