@@ -109,14 +109,13 @@ class SimNode(Node):
         if self.t >= self.steps:
             return  # the episode is over; a realtime straggler
         if self.realtime and msg.episode == self.episode and msg.limb == limb and msg.step == self.t - 1:
-            self.latency.command_in(msg.step)  # late and unused, but the slow tail is what p99 is for
+            self.latency.command_in(msg.step, limb)  # late and unused, but the slow tail is what p99 is for
         if msg.episode != self.episode or msg.step != self.t or msg.limb != limb:
             self.wiring.log.warn("command", f"command for limb {msg.limb} episode {msg.episode} step {msg.step} "
                                             f"ignored (at limb {limb}, episode {self.episode}, step {self.t})")
             return
         self.actions[limb] = np.asarray(msg.action, np.float32)
-        if not self.have[limb]:
-            self.latency.command_in(self.t)
+        self.latency.command_in(self.t, limb)
         self.have[limb] = True
         if not self.realtime and self.have.all():
             self._advance()
