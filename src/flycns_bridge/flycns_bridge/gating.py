@@ -99,7 +99,8 @@ def gate_uniforms(seed: int, episode_ids, steps, direction: int, num_limbs: int 
     return counter_rng.uniform(GATE_STREAM, int(seed), ep, st, limbs, int(direction))
 
 
-# Steps of gate uniforms an EpisodeDraws draws at once: one episode's worth (Go1EnvConfig.episode_length).
+# Steps of gate uniforms an EpisodeDraws draws at once. Only a block size: the draws are the same
+# for any block, and an episode of any length draws as many blocks as it needs.
 DRAW_BLOCK = 1000
 
 

@@ -133,7 +133,9 @@ def recorded(recorder: str) -> tuple[Topic, ...]:
     return tuple(t for t in TOPICS if recorder == "all" or t.kind in BUS_KINDS)
 
 
-def _present(architecture: str, recorder: str, absent: frozenset[str] = frozenset()) -> set[str]:
+def table_nodes(architecture: str, recorder: str = "none", absent: frozenset[str] = frozenset()) -> set[str]:
+    """Every node the table names for a graph of `architecture` (a recorder of scope `recorder`),
+    less those named in `absent`."""
     _check_scope(recorder)
     return {"bus", *graph_nodes(architecture), *(("recorder",) if recorder != "none" else ())} - absent
 
@@ -142,20 +144,15 @@ def readers(topic: str, architecture: str, recorder: str = "none", absent: froze
     """How many of the graph's nodes read `topic`, a recorder of scope `recorder` included;
     the nodes named in `absent` (gone from a running graph) drop out."""
     t = BY_NAME[topic]
-    present = _present(architecture, recorder, absent)
+    present = table_nodes(architecture, recorder, absent)
     count = sum(name in present for name in t.readers)
     return count + int("recorder" in present and t in recorded(recorder))
 
 
 def writers(topic: str, architecture: str, recorder: str = "none", absent: frozenset[str] = frozenset()) -> int:
     """How many of the graph's nodes write `topic`, less those named in `absent`."""
-    present = _present(architecture, recorder, absent)
+    present = table_nodes(architecture, recorder, absent)
     return sum(name in present for name in BY_NAME[topic].writers)
-
-
-def table_nodes(architecture: str, recorder: str = "none") -> set[str]:
-    """Every node the table names for a graph of `architecture` (a recorder of scope `recorder`)."""
-    return _present(architecture, recorder)
 
 
 def written_by(node: str) -> set[str]:

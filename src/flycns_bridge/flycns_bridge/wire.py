@@ -49,10 +49,9 @@ class Layout:
     """Where the fields of one message type lie in its bytes, for one frame_id length: every
     offset counts from the first byte (the encapsulation header)."""
 
-    body: int  # where the fields after the frame_id start
-    size: int  # where they end: the message's length before any CDR padding
+    size: int  # where the fields after the frame_id end: the message's length before any CDR padding
     spans: dict[str, tuple[int, int]]  # each field's (start, end)
-    packer: struct.Struct  # every field, from `body` (serialize)
+    packer: struct.Struct  # every field, from where the fields after the frame_id start (serialize)
     # deserialize: one Struct of the scalars and Times alone (an array's bytes are skipped like
     # padding), and per field (name, at, count, dtypes, is_time): a scalar or Time's values start
     # at index `at` of that Struct's output; an array (count, (wire dtype, dtype)) at offset `at`.
@@ -115,7 +114,7 @@ class FlatCodec:
                 reads.append((name, offset, count, (wire_dtype, np.dtype(dtype)), False))
             offset += width
         packer, reader = struct.Struct("".join(packed)), struct.Struct("".join(scalars))
-        return Layout(body, body + packer.size, spans, packer, reader, tuple(reads))
+        return Layout(body + packer.size, spans, packer, reader, tuple(reads))
 
     def new(self) -> SimpleNamespace:
         """A message with every field zero (what the generated class's constructor gives)."""

@@ -164,7 +164,7 @@ class Trainer:
         missing, unexpected = self.policy.load_state_dict(parent, strict=False)
         assert not unexpected, unexpected
         self.policy.log_std.data.fill_(float(np.log(self.cfg.ppo.init_std)))
-        parent_method = ck.get("config", {}).get("method")
+        parent_method = ck["config"].get("method")
         if self.cfg.router_bias_from_rates:
             comm = self.cfg.comm
             for line in set_router_rates(self.policy, comm.rate_up, comm.rate_down):
