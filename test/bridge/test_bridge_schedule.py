@@ -165,12 +165,21 @@ def test_a_report_for_a_closed_slot_is_ignored(phase):
     assert (s.ascended, s.descended) == before
 
 
+def _second_episode_starting(expected: set[str], realtime: bool = False) -> BusSchedule:
+    """A run of episodes 0 and 1 whose episode 0 has ended: episode 1's start is unanswered."""
+    s = BusSchedule([0, 1], expected, modular=True, realtime=realtime, period=0.02, packet_codec=PACKETS, key=None)
+    s.start_episode(0.0)
+    for name in sorted(expected):
+        s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
+    actions = _sense(s, 0, over=True) + s.try_close(2 * s.period)  # realtime closes it two periods on
+    assert PublishSlot(Phase.EPISODE_START, 0) in actions and (s.episode_index, s.episode) == (1, 1)
+    assert s.handshaking
+    return s
+
+
 def test_an_episode_whose_start_a_dead_limb_never_answers_runs_without_it_in_realtime_only():
     for realtime, expect_stop in ((True, False), (False, True)):
-        s = BusSchedule([0, 1], MODULAR | {"recorder"}, modular=True, realtime=realtime, period=0.02,
-                        packet_codec=PACKETS, key=None)
-        s.start_episode(0.0)
-        s.episode_index, s.episode = 1, 1  # a later episode: the run has been under way
+        s = _second_episode_starting(MODULAR | {"recorder"}, realtime)  # the run has been under way
         for name in sorted(MODULAR - {"limb_1"}):
             s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
         assert s.watchdog(5.0, handshake_timeout=10.0, step_timeout=10.0) == []
@@ -182,10 +191,7 @@ def test_an_episode_whose_start_a_dead_limb_never_answers_runs_without_it_in_rea
 
 
 def test_a_later_episode_starts_at_once_without_a_missable_node_that_left_the_ros_graph():
-    s = BusSchedule([0, 1], MODULAR | {"recorder"}, modular=True, realtime=False, period=0.02,
-                    packet_codec=PACKETS, key=None)
-    s.start_episode(0.0)
-    s.episode_index, s.episode = 1, 1
+    s = _second_episode_starting(MODULAR | {"recorder"})
     for name in sorted(MODULAR):
         s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
     # still listed (restarted, or a killed node whose DDS lease runs on): it gets the timeout
@@ -195,9 +201,7 @@ def test_a_later_episode_starts_at_once_without_a_missable_node_that_left_the_ro
 
 
 def test_a_gone_node_that_may_not_be_missed_still_stops_the_run_only_at_the_timeout():
-    s = BusSchedule([0, 1], MODULAR, modular=True, realtime=False, period=0.02, packet_codec=PACKETS, key=None)
-    s.start_episode(0.0)
-    s.episode_index, s.episode = 1, 1
+    s = _second_episode_starting(MODULAR)
     for name in sorted(MODULAR - {"limb_2"}):
         s.on_ack(name, step=0, phase=Phase.EPISODE_START, now=0.0)
     assert s.watchdog(0.2, handshake_timeout=10.0, step_timeout=10.0, gone=frozenset({"limb_2"})) == []

@@ -15,12 +15,13 @@ def test_arrays_decode_to_writable_copies_of_their_exact_bytes(frame_len):
     start, stop = PACKETS.layout(PACKETS.check_frame(bytes(raw))).spans["payload"]
     payload = np.linspace(-3, 3, 32).astype("<f4").tobytes()
     raw[start:stop] = payload[:20] + b"\x01\x00\x81\x7f" + payload[24:]  # a signalling NaN's bits survive too
-    out = PACKETS.deserialize(bytes(raw))
+    received = bytes(raw)
+    out = PACKETS.deserialize(received)
     assert out.payload.dtype == np.float32 and out.mac.dtype == np.uint8
     assert out.payload.astype("<f4").tobytes() == bytes(raw[start:stop])
     assert (out.episode, out.step, out.limb, out.direction, out.metadata) == (2, 9, 1, 1, 9)
-    out.payload[0] = 7.0  # a copy: the received bytes stay as they came
-    assert PACKETS.deserialize(bytes(raw)).payload[0] == -3.0
+    for array in (out.payload, out.mac):  # copies: writing one leaves the received bytes as they came
+        assert array.flags.writeable and not np.shares_memory(array, np.frombuffer(received, np.uint8))
 
 
 def test_each_new_message_has_arrays_of_its_own():

@@ -115,13 +115,44 @@ def test_a_bad_launch_argument_is_refused_before_any_node_starts(launch_file, tm
         _launch(launch_file, out=str(tmp_path), **argument)
 
 
-def _declared(module: pathlib.Path) -> set[str]:
-    return set(re.findall(r'param\(self, "(\w+)"', module.read_text())) | {"qos", "qos_overrides", "recorder",
-                                                                             "link_faults", "link_fault_seed"}
+def test_a_bag_folder_the_recorder_would_refuse_is_refused_before_any_node_starts(launch_file, tmp_path):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "bag_0.mcap").write_bytes(b"an earlier run")
+    with pytest.raises(ValueError, match="not empty"):
+        _launch(launch_file, out=str(tmp_path / "out"), record=str(bag))
+
+
+def _wiring_parameters(scoped: bool) -> set[str]:
+    """The parameters node_common.Wiring declares on its node; `scoped`: given its recorder scope
+    by the node (the recorder), so it declares no `recorder` parameter."""
+    rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
+    from flycns_bridge.node_common import Wiring
+
+    rclpy.init()
+    node = rclpy.create_node("flycns_test_wiring")
+    try:
+        before = set(node.list_parameters([], 0).names)
+        Wiring(node, "sim", "modular", recorder="bus" if scoped else None)
+        return set(node.list_parameters([], 0).names) - before
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+
+
+def _declared(module: pathlib.Path, wiring: dict[bool, set[str]]) -> set[str]:
+    """What a node module declares itself, and what its Wiring declares for it."""
+    text = module.read_text()
+    own = set(re.findall(r'param\(self, "(\w+)"', text))
+    if "Wiring(self" not in text:
+        return own
+    return own | wiring[bool(re.search(r"Wiring\(self, [^\n]*recorder=", text))]
 
 
 def test_every_launched_parameter_is_declared_by_its_node(launch_file, tmp_path):
     _, nodes = _launch(launch_file, out=str(tmp_path), record=str(tmp_path / "bag"))
+    wiring = {scoped: _wiring_parameters(scoped) for scoped in (False, True)}
+    assert wiring[False] - wiring[True] == {"recorder"}
     entry_points = {}
     for setup in SRC.glob("*/setup.py"):
         for exe, module in re.findall(r'"(\w+) = ([\w.]+):main"', setup.read_text()):
@@ -129,7 +160,7 @@ def test_every_launched_parameter_is_declared_by_its_node(launch_file, tmp_path)
     assert "recorder" in {n.kwargs["name"] for n in nodes}
     for node in nodes:
         module = entry_points[(node.kwargs["package"], node.kwargs["executable"])]
-        undeclared = set(node.kwargs["parameters"][0]) - _declared(module)
+        undeclared = set(node.kwargs["parameters"][0]) - _declared(module, wiring)
         assert not undeclared, f"{node.kwargs['name']}: undeclared {undeclared}"
 
 
