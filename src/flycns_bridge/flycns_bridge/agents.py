@@ -51,7 +51,8 @@ def router_ages(module: Any, age: Any) -> tuple:
     return (age,) if getattr(module, "router_sees_age", False) else ()
 
 
-def _episode_draws(draws, gate: GateSpec, episode: int, limbs: np.ndarray, direction: Direction):
+def _episode_draws(draws: gating.EpisodeDraws | None, gate: GateSpec, episode: int, limbs: np.ndarray,
+                   direction: Direction) -> gating.EpisodeDraws | None:
     """The sender's drawn-ahead gate uniforms (gating.EpisodeDraws) for this episode under `gate`:
     `draws` when it still fits (the episode or the gate may have changed since), else new ones;
     None for gates that draw none."""

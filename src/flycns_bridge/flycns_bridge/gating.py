@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import Sequence
 
 import numpy as np
 
@@ -113,7 +114,8 @@ class EpisodeDraws:
     per-step call gives (gate_uniforms' batch-layout independence); only when it is computed differs.
     """
 
-    def __init__(self, seed: int, episode: int, limbs, direction: int, block: int = DRAW_BLOCK) -> None:
+    def __init__(self, seed: int, episode: int, limbs: Sequence[int] | np.ndarray, direction: int,
+                 block: int = DRAW_BLOCK) -> None:
         self.seed, self.episode, self.direction = int(seed), int(episode), int(direction)
         self.limbs = np.asarray(limbs, dtype=np.int64).reshape(1, -1)
         self.limb_list = self.limbs.ravel().tolist()  # for gate_decision's cheap check of the coordinates

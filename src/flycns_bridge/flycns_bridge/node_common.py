@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from types import SimpleNamespace
 from typing import Any, Callable
 
 import rclpy
@@ -88,7 +89,7 @@ class FlatPublisher:
         self.node, self.codec, self.key, self.sign = node, wire.codec(msg_type), key, sign
         self.pub = node.create_publisher(msg_type, topic, qos)
 
-    def new(self, **fields: Any):
+    def new(self, **fields: Any) -> SimpleNamespace:
         msg = self.codec.new()
         for name, value in fields.items():
             if not hasattr(msg, name):  # a typo would otherwise be dropped silently by serialize
@@ -96,12 +97,12 @@ class FlatPublisher:
             setattr(msg, name, value)
         return msg
 
-    def publish(self, msg, stamped: bool = True) -> None:
+    def publish(self, msg: SimpleNamespace, stamped: bool = True) -> None:
         if stamped:
             stamp(self.node, msg.header)
         self.pub.publish(self.encode(msg))
 
-    def encode(self, msg) -> bytes:
+    def encode(self, msg: SimpleNamespace) -> bytes:
         """The bytes of `msg` as they go out: its CDR, signed on these very bytes (as a receiver
         checks them), so no field is converted a second time for the MAC."""
         raw = self.codec.serialize(msg)
@@ -124,7 +125,7 @@ class FaultyPublisher:
         self._wake = threading.Condition()
         threading.Thread(target=self._deliver, daemon=True).start()
 
-    def publish(self, msg, stamped: bool = True) -> None:
+    def publish(self, msg: SimpleNamespace, stamped: bool = True) -> None:
         if stamped:
             stamp(self.pub.node, msg.header)
         hold = self.fault.fate(self.pub.pub.topic_name, self.seed, int(msg.episode), int(msg.step))

@@ -8,6 +8,8 @@ this controller agree bit for bit (batched matrix products round differently).
 """
 from __future__ import annotations
 
+from typing import Iterable
+
 import numpy as np
 
 from flycns_bridge.agents import CentralAgent, CoordinatorAgent, LimbAgent
@@ -28,7 +30,7 @@ SENT_KEYS = tuple(tuple(sent_key(d, i) for i in range(NUM_LIMBS)) for d in DIREC
 INFO_KEYS = ("bits_up", "bits_down", "mask_up", "mask_down", *(key for keys in SENT_KEYS for key in keys))
 
 
-def _mask(bits) -> int:
+def _mask(bits: Iterable[bool]) -> int:
     return int(sum(1 << i for i, b in enumerate(bits) if b))
 
 
