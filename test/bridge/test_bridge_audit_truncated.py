@@ -24,6 +24,13 @@ KEY = bytes(range(32))
 BUS = 0xB05
 
 
+@pytest.fixture(autouse=True)
+def _no_key_in_the_environment(monkeypatch):
+    """The audit falls back on FLYCNS_BUS_KEY(_FILE): a shell that exports either must not change these tests."""
+    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
+        monkeypatch.delenv(name, raising=False)
+
+
 def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: str = "after the stats",
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
@@ -262,9 +269,7 @@ def test_a_whole_recording_compares_every_rejection_from_its_first_step(tmp_path
 
 # --- MACs ----------------------------------------------------------------------------------------
 
-def test_without_a_key_the_audit_says_it_did_not_check_macs(tmp_path, monkeypatch, capsys):
-    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
-        monkeypatch.delenv(name, raising=False)
+def test_without_a_key_the_audit_says_it_did_not_check_macs(tmp_path, capsys):
     _record(tmp_path / "bag", end="at the stop", key=KEY, forged_mac={(5, 2)}, complete=True)
     report = audit(tmp_path / "bag")
     assert not report["mac_checked"] and report["key_source"] is None and report["bus_authenticated"]
@@ -273,9 +278,7 @@ def test_without_a_key_the_audit_says_it_did_not_check_macs(tmp_path, monkeypatc
     assert "MACs NOT checked (the bus checked MACs: this audit cannot)" in capsys.readouterr().err
 
 
-def test_with_the_run_s_key_file_the_audit_checks_macs_and_says_where_the_key_came_from(tmp_path, monkeypatch, capsys):
-    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
-        monkeypatch.delenv(name, raising=False)
+def test_with_the_run_s_key_file_the_audit_checks_macs_and_says_where_the_key_came_from(tmp_path, capsys):
     _record(tmp_path / "bag", end="at the stop", key=KEY, forged_mac={(5, 2)}, complete=True)
     key_file = tmp_path / "run.key"
     key_file.write_text(KEY.hex())
@@ -287,9 +290,7 @@ def test_with_the_run_s_key_file_the_audit_checks_macs_and_says_where_the_key_ca
     assert not report["ended_before_stop"] and report["forged_slots"] == 0
 
 
-def test_forged_bus_stats_are_refused_with_the_key_and_fool_the_audit_without_it(tmp_path, monkeypatch):
-    for name in (auth.KEY_ENV, auth.KEY_FILE_ENV):
-        monkeypatch.delenv(name, raising=False)
+def test_forged_bus_stats_are_refused_with_the_key_and_fool_the_audit_without_it(tmp_path):
     _record(tmp_path / "bag", end="at the stop", key=KEY, forged_stats={4}, complete=True)
     keyed = audit(tmp_path / "bag", KEY)
     assert keyed["forged_stats"] == 1 and keyed["stats_messages"] == STEPS and keyed["matches_bus_stats"]
