@@ -139,6 +139,20 @@ def test_control_message_tags_are_truncated_hmac_sha256_of_their_other_bytes(fra
         assert auth.verify_raw(acks, signed, key) and not auth.verify_raw(acks, unsigned, key)
 
 
+def test_every_reader_opens_a_control_message_by_one_rule_frame_then_mac():
+    acks = wire.FlatCodec(_AckFields)
+    msg = acks.new()
+    msg.step = 42
+    unsigned = acks.serialize(msg)
+    signed = auth.sign_raw(acks, unsigned, KEYS[0])
+    assert auth.open_signed(acks, signed, KEYS[0]).step == 42
+    assert auth.open_signed(acks, unsigned, None).step == 42  # without the run's key no MAC is checked
+    with pytest.raises(auth.MacMismatch, match="its MAC does not verify"):
+        auth.open_signed(acks, unsigned, KEYS[0])
+    with pytest.raises(wire.WireError):  # the frame first: bytes that are no message never reach the MAC
+        auth.open_signed(acks, signed + bytes(8), KEYS[0])
+
+
 def test_keys_come_from_the_environment_or_a_file(tmp_path):
     key = auth.new_key()
     assert auth.key_from_env({auth.KEY_ENV: key.hex()}) == key

@@ -5,8 +5,8 @@ from packets import PACKETS, packet, raw
 from flycns_bridge import auth
 from flycns_bridge.admission import Window
 from flycns_bridge.budget import BURST_STEPS, ChannelBudget
-from flycns_bridge.bus_spec import BITS_PER_PACKET, Direction
-from flycns_bridge.metering import BusMeter
+from flycns_bridge.bus_spec import BITS_PER_PACKET, FULL_BITS_PER_STEP, Direction
+from flycns_bridge.metering import BusMeter, MeanBits, mean_bits
 
 
 def test_no_cap_admits_every_send():
@@ -73,3 +73,10 @@ def test_with_a_key_only_packets_signed_with_it_count():
     assert meter.packet(raw(0, key=key), up, 0, Window(0))[1] is None  # not displaced by the forgeries
     s = meter.close(0, 0)
     assert s.packets == [1, 0] and s.rejected == 2 and s.unauthenticated == 2
+
+
+def test_mean_bits_per_step_are_averaged_in_all_per_direction_and_as_a_fraction_of_the_full_bus():
+    bits = mean_bits(np.array([[BITS_PER_PACKET, 3 * BITS_PER_PACKET], [0, 4 * BITS_PER_PACKET]]))
+    assert (bits.total, bits.up, bits.down) == (4 * BITS_PER_PACKET, BITS_PER_PACKET / 2, 3.5 * BITS_PER_PACKET)
+    assert bits.fraction_of_full == 4 * BITS_PER_PACKET / FULL_BITS_PER_STEP == 0.5
+    assert mean_bits([]) == MeanBits(0.0, 0.0, 0.0, 0.0)  # no step: zeros, not NaN

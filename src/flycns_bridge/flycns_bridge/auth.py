@@ -19,7 +19,7 @@ import os
 import pathlib
 import secrets
 from functools import lru_cache
-from typing import Mapping
+from typing import Any, Mapping
 
 from . import wire
 
@@ -136,6 +136,20 @@ def verify_raw(codec: wire.FlatCodec, raw: bytes, key: bytes) -> bool:
     """Whether a control or data message's `mac` verifies (`raw` passed check_frame)."""
     mac, at = _whole_mac(codec, raw, wire.body_start(raw), key)
     return hmac.compare_digest(mac, raw[at])
+
+
+class MacMismatch(ValueError):
+    """A control or data message whose MAC does not verify under the run's key."""
+
+
+def open_signed(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> Any:
+    """The control or data message in `raw`, taken as every reader takes one (the nodes'
+    subscriptions, the recorder's slots, the audit): exactly one message of the codec's type,
+    else wire.WireError, and with `key`, one whose MAC verifies, else MacMismatch."""
+    end = codec.check_frame(raw)
+    if key is not None and not verify_raw(codec, raw, key):
+        raise MacMismatch("its MAC does not verify")
+    return codec.deserialize(raw, end)
 
 
 def sign_packet(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> bytes:

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import wire
 from .admission import ChannelAdmission, Window
-from .bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction
+from .bus_spec import BITS_PER_PACKET, FULL_BITS_PER_STEP, NUM_LIMBS, Direction
 from .codec import RejectReason, Rejection
 from .files import atomic_write
 
@@ -114,6 +114,26 @@ class BusMeter:
     def new_episode(self) -> None:
         for channel in self.channels.values():
             channel.reset()
+
+
+@dataclass(frozen=True)
+class MeanBits:
+    """Logical bits per step, averaged over some steps."""
+
+    total: float
+    up: float  # ascending
+    down: float  # descending
+    fraction_of_full: float  # of FULL_BITS_PER_STEP, every packet of both directions
+
+
+def mean_bits(bits: Any) -> MeanBits:
+    """The MeanBits of steps whose bits are `bits`, one [ascending, descending] row per step
+    (the run summary's and the audit's figures, one definition); zeros without a step."""
+    bits = np.asarray(bits, dtype=np.int64).reshape(-1, 2)
+    n = max(len(bits), 1)
+    total = bits.sum() / n
+    return MeanBits(float(total), float(bits[:, 0].sum() / n), float(bits[:, 1].sum() / n),
+                    float(total / FULL_BITS_PER_STEP))
 
 
 def stats_fields(s: StepStats, t: Totals, budget_bits_per_step: float, authenticated: bool,

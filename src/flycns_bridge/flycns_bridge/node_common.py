@@ -149,27 +149,6 @@ class FaultyPublisher:
                 self.pub.pub.publish(data)
 
 
-def subscribe_flat(node: Node, msg_type: Any, topic: str, callback: Callable[[Any], None], qos,
-                   on_malformed: Callable[[str], None], key: bytes | None = None):
-    """Subscribe to a control-loop topic as raw CDR; `callback` gets a wire message (the type's
-    fields as attributes), `on_malformed` a description of bytes that do not decode or, with
-    `key`, whose MAC does not verify (flycns_bridge.auth.sign_raw)."""
-    codec = wire.codec(msg_type)
-
-    def handle(raw: bytes) -> None:
-        try:
-            end = codec.check_frame(raw)
-        except wire.WireError as exc:
-            on_malformed(f"malformed message on {topic}: {exc}")
-            return
-        if key is not None and not auth.verify_raw(codec, raw, key):
-            on_malformed(f"unauthenticated message on {topic}: its MAC does not verify")
-            return
-        callback(codec.deserialize(raw, end))
-
-    return node.create_subscription(msg_type, topic, handle, qos, raw=True)
-
-
 class Throttled:
     """Warnings at most once per `period` seconds per key, each saying how many were held back.
 
@@ -265,14 +244,31 @@ class Wiring:
         entry = topics.BY_NAME[topic]
         if self.name not in entry.readers and self.name != "recorder":
             raise ValueError(f"the topic table names no reader {self.name!r} of {topic}")
-        cls = message_class(entry.type)
-        if raw:
-            sub = self.node.create_subscription(cls, topic, callback, self.qos(topic), raw=True)
-        else:
-            key = self.key if entry.kind in SIGNED_WHOLE else None
-            sub = subscribe_flat(self.node, cls, topic, callback, self.qos(topic), on_malformed or self._warn, key)
+        handle = callback if raw else self.opener(topic, callback, on_malformed)
+        sub = self.node.create_subscription(message_class(entry.type), topic, handle, self.qos(topic), raw=True)
         self._reads.append((sub, topic))
         return sub
+
+    def opener(self, topic: str, callback: Callable[[Any], None],
+               on_malformed: Callable[[str], None] | None = None) -> Callable[[bytes], None]:
+        """What a subscription to `topic` does with the raw CDR it gets: the wire message (the
+        type's fields as attributes) to `callback` if auth.open_signed takes it (with the run's
+        key, for the kinds signed whole), else why not to `on_malformed`."""
+        entry = topics.BY_NAME[topic]
+        codec, key = wire.codec(message_class(entry.type)), self.key if entry.kind in SIGNED_WHOLE else None
+        refuse = on_malformed or self._warn
+
+        def handle(raw: bytes) -> None:
+            try:
+                msg = auth.open_signed(codec, raw, key)
+            except wire.WireError as exc:
+                refuse(f"malformed message on {topic}: {exc}")
+            except auth.MacMismatch as exc:
+                refuse(f"unauthenticated message on {topic}: {exc}")
+            else:  # outside the try: the callback's own errors are no refusal
+                callback(msg)
+
+        return handle
 
     def _warn(self, why: str) -> None:
         self.log.warn("malformed", why)

@@ -26,7 +26,8 @@ from flycns_bridge import auth
 from flycns_bridge import qos as qos_names
 from flycns_bridge.files import atomic_write
 from flycns_bridge.link_faults import parse_link_faults
-from flycns_bridge.bus_spec import FULL_BITS_PER_STEP, NUM_LIMBS
+from flycns_bridge.bus_spec import NUM_LIMBS
+from flycns_bridge.metering import mean_bits
 from flycns_bridge.policy import load_policy
 from flycns_bridge.schedule import parse_episodes, realtime_timing
 from flycns_bridge.topics import COMMAND_SOURCES, TIMINGS
@@ -473,13 +474,13 @@ def _sim_summary(results: list[dict]) -> dict:
 
 def _bus_summary(stats: dict) -> dict:
     steps = len(stats["step"])
-    bits, per = stats["bits"], max(steps, 1)
+    bits = mean_bits(stats["bits"])
     summary = {
-        "bits_per_step": float(bits.sum() / per),
-        "bits_up_per_step": float(bits[:, 0].sum() / per),
-        "bits_down_per_step": float(bits[:, 1].sum() / per),
-        "bits_fraction_of_full": float(bits.sum() / per / FULL_BITS_PER_STEP),
-        "wire_bytes_per_step": float(stats["wire_bytes"].sum() / per),
+        "bits_per_step": bits.total,
+        "bits_up_per_step": bits.up,
+        "bits_down_per_step": bits.down,
+        "bits_fraction_of_full": bits.fraction_of_full,
+        "wire_bytes_per_step": float(stats["wire_bytes"].sum() / max(steps, 1)),
         "steps": steps,
         "rejected": int(stats["rejected"].sum()),
         "refused_over_budget": int(stats["refused_over_budget"].sum()),
