@@ -289,3 +289,79 @@ def test_record_repair_names_a_damaged_chunk_by_its_offset(complete_bag, tmp_pat
     err = capsys.readouterr().err
     assert f"1 damaged chunks (at byte {bad.chunk_start_offset}; {bad.chunk_length} bytes) whose CRC fails" in err
     assert "torn tail" not in err
+
+
+def _with_bad_chunk_fields(data: bytearray, chunk, how: str) -> bytes:
+    """`data` with the fields of `chunk` damaged (its own record length still whole): its
+    compression name's length flipped high (the name then runs over binary bytes that are no
+    UTF-8), or the chunk cut after its fixed fields or 4 bytes into its records' length."""
+    at = chunk.chunk_start_offset + RECORD_HEAD + 8 + 8 + 8 + 4  # the compression name's length
+    if how == "its name's length":
+        data[at + 3] ^= 0xFF
+        return bytes(data)
+    fields = data[chunk.chunk_start_offset + RECORD_HEAD:at] + struct.pack("<I", 0)
+    content = fields + (b"" if how == "ends in its fields" else b"\0" * 4)
+    head = struct.pack("<BQ", data[chunk.chunk_start_offset], len(content))
+    return bytes(data[:chunk.chunk_start_offset]) + head + content + bytes(data[chunk.chunk_start_offset + chunk.chunk_length:])
+
+
+@pytest.mark.parametrize("how", ["its name's length", "ends in its fields", "ends in its records' length"])
+def test_a_chunk_whose_fields_do_not_parse_is_skipped_like_one_that_fails_its_crc(complete_bag, tmp_path, how):
+    chunks, _, _ = _layout(complete_bag)
+    bad = chunks[len(chunks) // 2]
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    mcap.write_bytes(_with_bad_chunk_fields(bytearray(mcap.read_bytes()), bad, how))
+
+    contents = read_messages(folder)
+    assert [d.offset for d in contents.damaged] == [bad.chunk_start_offset]
+    assert "does not parse" in contents.damaged[0].why and len(contents.messages) == N - _in(bad)
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N - _in(bad)
+    assert _steps_by_mcap(mcap) == [deserialize_message(m.data, BusPacket).step for m in contents.messages]
+
+
+def test_messages_orphaned_by_a_damaged_chunk_are_counted_when_read_and_repaired(complete_bag, tmp_path):
+    chunks, message, _ = _layout(complete_bag)
+    first = chunks[0]  # it holds the channel record: every later message is orphaned
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length - message // 2] ^= 0xFF  # in its last message
+    mcap.write_bytes(bytes(data))
+    contents = read_messages(folder)
+    assert contents.messages == [] and contents.orphaned == N - _in(first)
+    with pytest.raises(BagError, match="no readable message"):  # nothing is left to write
+        repair(folder)
+
+
+def test_a_complete_file_whose_index_cannot_be_read_is_reported_and_repair_rebuilds_it(complete_bag, tmp_path):
+    chunks, _, summary_start = _layout(complete_bag)
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    # The first chunk index's chunk_start_offset (after its two times), one byte off: the reader
+    # seeks into the wrong bytes; the records themselves are whole and undamaged.
+    at = _first_record(data, summary_start, 0x08) + RECORD_HEAD + 16
+    struct.pack_into("<Q", data, at, chunks[0].chunk_start_offset + 1)
+    mcap.write_bytes(bytes(data))
+
+    contents = read_messages(folder)
+    assert contents.index_unreadable.startswith("bag_0.mcap: ") and contents.truncated is None
+    assert contents.damaged == [] and len(contents.messages) == N  # every message, read record by record
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N and report["kept_original"] == "bag_0.mcap.damaged"
+    assert "could not read its index" in report["why"]
+    assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == list(range(N))
+    after = read_messages(folder)
+    assert after.repaired and after.index_unreadable is None and after.truncated is None and after.damaged == []
+
+
+def _first_record(data: bytes, pos: int, opcode: int) -> int:
+    """Where the first record with `opcode` at or after `pos` starts."""
+    while data[pos] != opcode:
+        pos += RECORD_HEAD + struct.unpack_from("<Q", data, pos + 1)[0]
+    return pos

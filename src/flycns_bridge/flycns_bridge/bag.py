@@ -4,8 +4,10 @@ Written from raw serialized (CDR) messages, so what is stored is byte for byte w
 The writer keeps chunks small and rewrites metadata.yaml as it goes, so a killed recorder
 leaves a file whose whole records can still be read: `read_messages` reads them and reports the
 truncated tail instead of failing, and `repair` (`scripts/record --repair BAG`) rewrites them
-into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails (bytes
-changed on disk, not cut) is reported by its offset and skipped: the chunks after it are kept.
+into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails or whose
+fields do not parse (bytes changed on disk, not cut) is reported by its offset and skipped: the
+chunks after it are kept. A complete file whose index the MCAP reader cannot follow is read
+record by record, and reported, and `repair` rebuilds it.
 ROS-free: schemas come from the .msg files found on AMENT_PREFIX_PATH.
 """
 from __future__ import annotations
@@ -24,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import BinaryIO, Callable
 
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Header, McapRecord, Message, Schema
@@ -40,7 +43,8 @@ _SEPARATOR = "=" * 80 + "\n"
 
 
 class BagError(RuntimeError):
-    """A bag folder that cannot be read, with the reason."""
+    """A bag command that cannot run (a bag folder that cannot be read, or the key to check it
+    with), with the reason."""
 
 
 def _msg_file(type_name: str) -> pathlib.Path:
@@ -213,15 +217,19 @@ class BagMessage:
 
 @dataclass(frozen=True)
 class DamagedChunk:
-    """A whole chunk record whose content fails its CRC: its messages are not read."""
+    """A whole chunk record whose content fails its CRC or does not parse: its messages are not read."""
 
     file: str
     offset: int  # of the chunk record in the file
     length: int  # bytes of the whole record
     why: str
+    # The log times of its first and last message, as its header says (None: unreadable there).
+    start_ns: int | None = None
+    end_ns: int | None = None
 
     def as_dict(self) -> dict:
-        return {"file": self.file, "offset": self.offset, "bytes": self.length, "why": self.why}
+        return {"file": self.file, "offset": self.offset, "bytes": self.length, "why": self.why,
+                "start_ns": self.start_ns, "end_ns": self.end_ns}
 
 
 @dataclass
@@ -231,6 +239,8 @@ class BagContents:
     dropped_bytes: int = 0  # the torn tail and the damaged chunks (of the original, once repaired)
     repaired: bool = False  # complete now: `repair` rewrote it from a cut or damaged recording
     damaged: list[DamagedChunk] = field(default_factory=list)  # skipped, with later chunks still read
+    orphaned: int = 0  # later messages on channels defined only in a damaged chunk: not read either
+    index_unreadable: str | None = None  # why the MCAP reader refused a complete, undamaged file
 
 
 # --- Reading a torn file record by record (MCAP spec: https://mcap.dev/spec) ---------------------
@@ -318,7 +328,7 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
         if opcode == Opcode.HEADER:
             scan.profile = Header.read(body).profile
         elif opcode == Opcode.CHUNK:
-            for r in _chunk_records(scan, body, pos, stop):
+            for r in _chunk_records(scan, buf[start:stop], pos, stop):
                 scan.add(r)
         elif (r := _schema_channel_or_message(opcode, body, stop - start)) is not None:
             scan.add(r)  # schemas, channels and messages outside chunks
@@ -335,15 +345,32 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
     return scan
 
 
-def _chunk_records(scan: McapScan, body: ReadDataStream, pos: int, stop: int) -> list[McapRecord]:
-    """The records of the whole chunk at `pos`; none if it is damaged (its CRC fails: other bytes
+def _chunk_records(scan: McapScan, content: bytes, pos: int, stop: int) -> list[McapRecord]:
+    """The records of the whole chunk at `pos` (`content`: its bytes after the record's head);
+    none if it is damaged (its CRC fails, or a length or name in it does not parse: other bytes
     in it than were written, not a cut), which `scan` notes. The record's own length is whole, so
     the scan goes on after it: one bad chunk must not cost every good one behind it."""
     try:
-        return breakup_chunk(Chunk.read(body), validate_crc=True)
+        return breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
     except CRCValidationError as exc:
-        scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, f"fails its CRC ({exc})"))
-        return []
+        why = f"fails its CRC ({exc})"
+    except (McapError, struct.error, UnicodeDecodeError) as exc:  # what the mcap library raises on bad fields
+        why = f"does not parse ({_describe(exc)})"
+    scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, why, *_chunk_times(content)))
+    return []
+
+
+def _chunk_times(content: bytes) -> tuple[int | None, int | None]:
+    """The log-time range a chunk's header states (its first two fields, which its CRC does not
+    cover: a range that runs backwards is as unknown as a missing one)."""
+    if len(content) < 16:
+        return None, None
+    start, end = struct.unpack_from("<QQ", content)
+    return (start, end) if start <= end else (None, None)
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{exc.__class__.__name__}: {exc}" if str(exc) else exc.__class__.__name__
 
 
 def _salvage_torn_chunk(buf: bytes, pos: int, scan: McapScan) -> None:
@@ -394,29 +421,60 @@ def read_messages(folder: str | pathlib.Path) -> BagContents:
         contents.dropped_bytes += part.dropped_bytes
         contents.repaired |= part.repaired
         contents.damaged.extend(part.damaged)
+        contents.orphaned += part.orphaned
+        contents.index_unreadable = part.index_unreadable or contents.index_unreadable
     return contents
 
 
-def _read_file(path: pathlib.Path) -> BagContents:
+def _read_indexed(path: pathlib.Path) -> tuple[list[BagMessage], dict[str, str] | None]:
+    """A complete file's messages through its index, checking CRCs, and its repair note if any."""
     with open(path, "rb") as f:
-        try:  # a complete file: the indexed reader (checking CRCs, so that a damaged chunk goes to the scan)
-            reader = make_reader(f, validate_crcs=True)
-            found = [BagMessage(channel.topic, schema.name, message.log_time, message.data)
-                     for schema, channel, message in reader.iter_messages(log_time_order=False)]
-            note = next((m.metadata for m in reader.iter_metadata() if m.name == REPAIR_RECORD), None)
-        except Exception as exc:  # no summary or footer, or a damaged chunk: take the records that are whole
-            scan = scan_mcap(path)
-            truncated = None if scan.complete else f"{path.name}: {exc.__class__.__name__}: {exc}; {scan.stopped}"
-            return BagContents([_bag_message(scan, m) for m in scan.messages], truncated, scan.dropped_bytes,
-                               damaged=scan.damaged)
+        reader = make_reader(f, validate_crcs=True)
+        found = [BagMessage(channel.topic, schema.name, message.log_time, message.data)
+                 for schema, channel, message in reader.iter_messages(log_time_order=False)]
+        return found, next((m.metadata for m in reader.iter_metadata() if m.name == REPAIR_RECORD), None)
+
+
+def _index_error(path: pathlib.Path) -> str | None:
+    """Why the indexed reader refuses a file the scan found complete and undamaged, or None."""
+    try:
+        _read_indexed(path)
+    except Exception as exc:  # whatever it is, even a bug: said, and the repair rebuilds the file
+        return _describe(exc)
+    return None
+
+
+def _read_file(path: pathlib.Path) -> BagContents:
+    try:
+        found, note = _read_indexed(path)
+    except Exception as exc:  # no summary or footer, a damaged chunk, or an index it cannot follow
+        return _read_scanned(path, _describe(exc))
     if note is None:
         return BagContents(found, None)
     # Complete now, but the recording it holds was cut or damaged: the note says how.
-    damaged = [DamagedChunk(path.name, offset, length, "failed its CRC (found by the repair)")
-               for offset, length in json.loads(note.get("damaged_chunks", "[]"))]
+    damaged = [_noted_damage(path.name, entry) for entry in json.loads(note.get("damaged_chunks", "[]"))]
     torn = int(note.get("torn_bytes", note["dropped_bytes"]))  # notes of older repairs: only torn tails
-    truncated = f"{path.name}: repaired; {note['why']}" if torn or not damaged else None
-    return BagContents(found, truncated, int(note["dropped_bytes"]), True, damaged)
+    cut = note["complete"] == "false" if "complete" in note else torn or not damaged  # older: no "complete"
+    return BagContents(found, f"{path.name}: repaired; {note['why']}" if cut else None, int(note["dropped_bytes"]),
+                       True, damaged, int(note.get("orphaned_messages", 0)))
+
+
+def _read_scanned(path: pathlib.Path, error: str) -> BagContents:
+    """A file the indexed reader refused (`error`), read record by record. Whole to its footer
+    and undamaged, it still was refused: its index is what cannot be read, and that is said."""
+    scan = scan_mcap(path)
+    truncated = None if scan.complete else f"{path.name}: {error}; {scan.stopped}"
+    unreadable = f"{path.name}: {error}" if scan.complete and not scan.damaged else None
+    return BagContents([_bag_message(scan, m) for m in scan.messages], truncated, scan.dropped_bytes,
+                       damaged=scan.damaged, orphaned=scan.orphaned, index_unreadable=unreadable)
+
+
+def _noted_damage(file: str, entry: dict | list) -> DamagedChunk:
+    """A damaged chunk as a repair note lists it (older repairs: [offset, length] of a failed CRC)."""
+    if isinstance(entry, list):
+        return DamagedChunk(file, entry[0], entry[1], "failed its CRC (found by the repair)")
+    return DamagedChunk(file, entry["offset"], entry["bytes"], f"{entry['why']} (found by the repair)",
+                        entry["start_ns"], entry["end_ns"])
 
 
 def _bag_message(scan: McapScan, m: Message) -> BagMessage:
@@ -433,15 +491,17 @@ def repair(folder: str | pathlib.Path) -> dict:
     link, made before the swap) while the new file is renamed over `<name>.mcap`; metadata.yaml is
     written anew from what the repaired file holds. A chunk whose CRC fails is left out (the
     chunks after it are kept) and named by its offset; a complete file with such a chunk is
-    repaired the same way, its original kept as `<name>.mcap.damaged`. A complete, undamaged bag
-    is left as it is. The original file's bytes are never changed."""
+    repaired the same way, its original kept as `<name>.mcap.damaged`, and so is one whose index
+    the MCAP reader cannot follow (its messages all kept). A complete bag that reads is left as it
+    is. The original file's bytes are never changed."""
     files = _bag_files(folder)
     if len(files) != 1:
         raise BagError(f"{folder}: {len(files)} .mcap files; a recorder writes one, so this repairs only such bags")
     path = files[0]
     scan = scan_mcap(path)
     report: dict = {"bag": str(folder), "file": path.name, "repaired": False, "messages": len(scan.messages)}
-    if scan.complete and not scan.damaged:
+    unreadable = _index_error(path) if scan.complete and not scan.damaged else None
+    if scan.complete and not scan.damaged and unreadable is None:
         return report | {"why": "complete: nothing to repair"}
     if not scan.messages:
         raise BagError(f"{path}: no readable message before byte {scan.good_bytes} ({_what_is_lost(scan)}); "
@@ -450,10 +510,11 @@ def repair(folder: str | pathlib.Path) -> dict:
     if kept.exists() and not kept.samefile(path):  # the same inode: an earlier repair stopped before its swap
         raise BagError(f"{kept} exists and is not {path.name}; move it away before repairing again")
     last_ns = max(m.log_time for m in scan.messages)
-    why = _what_is_lost(scan)
-    damaged = [[d.offset, d.length] for d in scan.damaged]
+    why = _what_is_lost(scan, unreadable)
+    damaged = [d.as_dict() for d in scan.damaged]
     note = {"why": why, "dropped_bytes": str(scan.dropped_bytes), "torn_bytes": str(scan.torn_bytes),
-            "damaged_chunks": json.dumps(damaged), "good_bytes": str(scan.good_bytes),
+            "damaged_chunks": json.dumps(damaged), "orphaned_messages": str(scan.orphaned),
+            "complete": str(scan.complete).lower(), "good_bytes": str(scan.good_bytes),
             "original_bytes": str(scan.size), "last_good_log_time_ns": str(last_ns), "original": kept.name}
     if not kept.exists():
         os.link(path, kept)
@@ -462,14 +523,17 @@ def repair(folder: str | pathlib.Path) -> dict:
     write_metadata(path.parent, path.name, topics, min(m.log_time for m in scan.messages), last_ns)
     return report | {
         "repaired": True, "why": why, "dropped_bytes": scan.dropped_bytes, "torn_bytes": scan.torn_bytes,
-        "damaged_chunks": [d.as_dict() for d in scan.damaged], "orphaned_messages": scan.orphaned,
+        "damaged_chunks": damaged, "orphaned_messages": scan.orphaned, "index_unreadable": unreadable,
         "good_bytes": scan.good_bytes, "original_bytes": scan.size, "last_good_log_time_ns": last_ns,
         "kept_original": kept.name, "messages_per_topic": {t.name: t.count for t in topics},
     }
 
 
-def _what_is_lost(scan: McapScan) -> str:
-    """What a repair of `scan` leaves out, in words: each damaged chunk, then the torn tail."""
+def _what_is_lost(scan: McapScan, unreadable: str | None = None) -> str:
+    """What a repair of `scan` leaves out, in words: each damaged chunk, then the torn tail (or,
+    of a file whose index could not be read, `unreadable`, that it left out nothing)."""
+    if unreadable is not None:
+        return f"the MCAP reader could not read its index ({unreadable}): rebuilt, every message kept"
     parts = [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
              "after it kept" for d in scan.damaged]
     if scan.orphaned:
@@ -529,9 +593,13 @@ def main(argv: list[str] | None = None) -> int:
         last = datetime.datetime.fromtimestamp(report["last_good_log_time_ns"] / 1e9, datetime.timezone.utc)
         damaged = report["damaged_chunks"]
         lost = [f"{len(damaged)} damaged chunks (at byte {', '.join(str(d['offset']) for d in damaged)}; "
-                f"{sum(d['bytes'] for d in damaged)} bytes) whose CRC fails"] if damaged else []
+                f"{sum(d['bytes'] for d in damaged)} bytes) whose CRC fails or that do not parse"] if damaged else []
+        if report["orphaned_messages"]:
+            lost.append(f"{report['orphaned_messages']} messages on channels only those chunks defined")
         if report["torn_bytes"]:
             lost.append(f"{report['torn_bytes']} bytes of torn tail")
+        if report["index_unreadable"]:
+            lost.append("nothing: it rebuilt the index the MCAP reader could not read")
         print(f"[record --repair] {bag}: kept {report['messages']} messages (the last logged at "
               f"{last.isoformat()}), dropped {' and '.join(lost) or 'nothing but the missing summary'}; "
               f"the original file is {bag / report['kept_original']}", file=sys.stderr)
