@@ -31,7 +31,7 @@ def recorder(tmp_path, monkeypatch):
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     executor.add_node(other)
-    _spin_until(executor, lambda: pub.get_subscription_count() >= 2, 10.0)  # the bag's and the one it acts on
+    _spin_until(executor, lambda: pub.get_subscription_count() >= 1, 10.0)  # the bag's, which it also acts on
     yield node, pub, executor
     node.close()
     node.destroy_node()

@@ -4,14 +4,15 @@ Raw subscriptions hand over the CDR bytes as they crossed DDS, and those bytes g
 unchanged. The recorder joins the bus handshake (it acks EPISODE_START once all its readers are
 matched), so a run does not start before it can hear everything. SIGINT or the bus's STOP slot
 closes the bag cleanly; if the process is killed instead, every flushed chunk stays readable.
-The slots it acts on pass the same checks as every node's (node_common.Wiring.subscribe: one
-BusSlot, and its MAC under the run's key from FLYCNS_BUS_KEY(_FILE)), so a forged STOP is
+The slots it acts on pass the same checks as every node's (auth.open_signed: one BusSlot, and
+its MAC under the run's key from FLYCNS_BUS_KEY(_FILE)), so a forged STOP is
 recorded, as everything on the topic is, but does not close the bag. Without the key it warns
 at start, and any STOP closes it.
 """
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 from flycns_msgs.msg import BusSlot, SlotAck
 from rclpy.node import Node
@@ -34,16 +35,24 @@ class RecorderNode(Node):
         architecture = param(self, "architecture", "modular", "modular | central: which writers to wait for")
         wiring = self.wiring = Wiring(self, "recorder", architecture, recorder="all" if everything else "bus")
         self.bag = BagWriter(folder)
+        self.bus = BusReporter(wiring, SlotAck.ROLE_RECORDER, joins_late=not self.handshake)
+        # The slots it acts on are the ones it records, from one subscription: an EPISODE_START it
+        # acks is in the bag, and that slot is what tells the audit the bag heard the episode begin.
+        act = wiring.opener(topics.SLOT_TOPIC, self.on_slot, self.bus.reject)
         for topic in topics.recorded(wiring.recorder):
             spec = wiring.profile(topic.name)
             depth = wiring.qos(topic.name).depth
             self.bag.add_topic(topic.name, topic.type, qos_yaml(spec.reliable, depth))
-            wiring.subscribe(topic.name, lambda raw, t=topic.name: self.bag.write(t, raw, time.time_ns()), raw=True)
-        self.bus = BusReporter(wiring, SlotAck.ROLE_RECORDER, joins_late=not self.handshake)
-        wiring.subscribe(topics.SLOT_TOPIC, self.on_slot, self.bus.reject)
+            then = act if topic.name == topics.SLOT_TOPIC else None
+            wiring.subscribe(topic.name, lambda raw, t=topic.name, then=then: self._record(t, raw, then), raw=True)
         self.create_timer(FLUSH_PERIOD_S, self.bag.flush)
         self.finished = False
         self.get_logger().info(f"recording {len(topics.recorded(wiring.recorder))} topics into {self.bag.folder}")
+
+    def _record(self, topic: str, raw: bytes, then: Callable[[bytes], None] | None) -> None:
+        self.bag.write(topic, raw, time.time_ns())
+        if then is not None:
+            then(raw)
 
     def on_slot(self, slot: BusSlot) -> None:
         if not self.bus.follows(slot):
