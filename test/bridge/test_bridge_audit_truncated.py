@@ -13,7 +13,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from flycns_bridge import auth, codec, wire  # noqa: E402
 from flycns_bridge.audit import audit, main  # noqa: E402
-from flycns_bridge.bag import BagWriter, qos_yaml, repair  # noqa: E402
+from flycns_bridge.bag import CHUNK_SIZE, BagWriter, qos_yaml, repair  # noqa: E402
 from flycns_bridge.bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction  # noqa: E402
 from flycns_bridge.topics import ACK_TOPIC, SLOT_TOPIC, STATS_TOPIC  # noqa: E402
 
@@ -35,7 +35,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
-            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), lagging: bool = False, complete: bool = False) -> None:
+            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), lagging: bool = False,
+            recorder_ack: bool = False, complete: bool = False, chunk_size: int = CHUNK_SIZE) -> None:
     """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
     ack, all four limbs ascending, the bus's stats; then STOP), cut as a recorder would cut it.
 
@@ -54,9 +55,10 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     `malformed_stats` steps: the bus's stats cut to 20 bytes. `lagging`: the recorder, busy
     starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
     in turn (their stamps say when they were sent; otherwise stamp and log time agree).
+    `recorder_ack`: another recorder's ack of EPISODE_START, heard at the episode start.
     `complete`: the file was closed (Ctrl-C, STOP), else it is what a kill after the last flush
-    leaves."""
-    bag = BagWriter(folder)
+    leaves. `chunk_size`: the writer's."""
+    bag = BagWriter(folder, chunk_size=chunk_size)
     for limb in range(NUM_LIMBS):
         bag.add_topic(f"/limb_{limb}/ascending", "flycns_msgs/msg/BusPacket", qos_yaml(True, 64))
     for topic, type_name in ((STATS_TOPIC, "BusStats"), (ACK_TOPIC, "SlotAck"), (SLOT_TOPIC, "BusSlot")):
@@ -64,6 +66,9 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     late = start != "at the episode start"
     if not late:
         bag.write(SLOT_TOPIC, _control(BusSlot(bus_id=BUS, phase=BusSlot.PHASE_EPISODE_START), key, _at(-1)), _at(-1))
+    if recorder_ack:
+        ack = SlotAck(bus_id=BUS, role=SlotAck.ROLE_RECORDER, phase=BusSlot.PHASE_EPISODE_START, episode=0)
+        bag.write(ACK_TOPIC, _control(ack, key, _at(-1, 5)), _at(-1, 5))
     total_rejected, held = earlier_rejections, []
     first = FIRST if late else 0
     for step in range(first, STEPS):
@@ -127,8 +132,8 @@ def _sent_ns(raw: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
-def _packet(step: int, limb: int, key: bytes | None, forged: bool = False, stamp_ns: int = 0) -> bytes:
-    msg = codec.encode(BusPacket, np.full(32, step, np.float32), episode=0, step=step, limb=limb,
+def _packet(step: int, limb: int, key: bytes | None, forged: bool = False, stamp_ns: int = 0, episode: int = 0) -> bytes:
+    msg = codec.encode(BusPacket, np.full(32, step, np.float32), episode=episode, step=step, limb=limb,
                        direction=Direction.ASCENDING)
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
     if forged:
@@ -144,6 +149,67 @@ def _control(msg, key: bytes | None, stamp_ns: int) -> bytes:
 
 def _steps(report: dict) -> list[int]:
     return [m["step"] for m in report["mismatches"]]
+
+
+def _episodes(folder: pathlib.Path, extra: dict[tuple[int, int], list[tuple[int, int, int]]],
+              late: bool = False) -> None:
+    """A keyless lockstep recording of episodes 0 and 1 of 3 steps each, to the STOP: each
+    begins with its EPISODE_START (but for episode 0 if the recording joined `late`), then per
+    step the sim's sense ack, the four limbs' packets, the `extra` packets of (episode, step) as
+    (limb, episode, step) they name, each refused by the bus, and the bus's stats."""
+    bag = BagWriter(folder)
+    for limb in range(NUM_LIMBS):
+        bag.add_topic(f"/limb_{limb}/ascending", "flycns_msgs/msg/BusPacket", qos_yaml(True, 64))
+    for topic, type_name in ((STATS_TOPIC, "BusStats"), (ACK_TOPIC, "SlotAck"), (SLOT_TOPIC, "BusSlot")):
+        bag.add_topic(topic, f"flycns_msgs/msg/{type_name}", qos_yaml(True, 64))
+    t, total_rejected = 0, 0  # t: the step's 10 ms of wall clock (_at)
+    for episode in (0, 1):
+        if episode or not late:
+            start = BusSlot(bus_id=BUS, episode=episode, phase=BusSlot.PHASE_EPISODE_START)
+            bag.write(SLOT_TOPIC, _control(start, None, _at(t)), _at(t))
+        for step in range(3):
+            t += 1
+            raws = [_packet(step, limb, None, stamp_ns=_at(t, 1 + limb), episode=episode) for limb in range(NUM_LIMBS)]
+            more = [(f"/limb_{limb}/ascending", _packet(s, limb, None, stamp_ns=_at(t, 5 + n), episode=e))
+                    for n, (limb, e, s) in enumerate(extra.get((episode, step), []))]
+            total_rejected += len(more)
+            stats = BusStats(episode=episode, step=step, ascending_bits=NUM_LIMBS * BITS_PER_PACKET,
+                             ascending_packets=NUM_LIMBS, ascending_wire_bytes=sum(map(len, raws)),
+                             ascending_sent_mask_limbs=[1] * NUM_LIMBS, rejected_packets=len(more),
+                             total_rejected=total_rejected)
+            sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=episode, step=step)
+            for topic, raw in ([(ACK_TOPIC, _control(sensed, None, _at(t)))]
+                               + [(f"/limb_{limb}/ascending", raw) for limb, raw in enumerate(raws)]
+                               + more + [(STATS_TOPIC, _control(stats, None, _at(t, 8)))]):
+                bag.write(topic, raw, _sent_ns(raw))
+        t += 1
+    stop = BusSlot(bus_id=BUS, episode=1, step=3, phase=BusSlot.PHASE_STOP)
+    bag.write(SLOT_TOPIC, _control(stop, None, _at(t)), _at(t))
+    bag.close()
+
+
+def _damage_a_chunk(folder: pathlib.Path, which: str):
+    """Flip a byte mid-payload in the "first" or a "middle" chunk of a complete bag (its CRC
+    fails); that chunk's index."""
+    from mcap.reader import make_reader
+
+    path = next(folder.glob("*.mcap"))
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    chunk = chunks[0 if which == "first" else len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    return chunk
+
+
+def _lost_with(chunk) -> tuple[set[int], set[int]]:
+    """(steps that lost some of their messages to `chunk`, steps that lost all of them), as
+    _record logs a whole step: its sim ack, four packets and stats."""
+    logged = {step: [_at(step, ms) for ms in (0, 1, 2, 3, 4, 8)] for step in range(STEPS)}
+    lost = {step: [chunk.message_start_time <= t <= chunk.message_end_time for t in times]
+            for step, times in logged.items()}
+    return {s for s, hit in lost.items() if any(hit) and not all(hit)}, {s for s, hit in lost.items() if all(hit)}
 
 
 # --- the end of a recording ----------------------------------------------------------------------
@@ -232,6 +298,75 @@ def test_a_recorder_that_wrote_its_first_steps_topic_by_topic_is_replayed_in_the
     assert report["truncated_steps"] == (0 if start == "at the episode start" else 1)
 
 
+def test_another_recorder_s_ack_of_the_episode_start_is_no_evidence_that_this_bag_heard_it(tmp_path):
+    """start_graph's recorder acks the start; a scripts/record beside it whose /bus/ack matched
+    first holds that ack but neither the slot nor the first packet on limb 0's topic."""
+    _record(tmp_path / "bag", start="before a packet", end="at the stop", recorder_ack=True, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["began_after_start_of_episodes"] == [0] and report["truncated_at_start"] == 1
+    assert report["mismatches"] == [] and report["matches_bus_stats"]
+
+
+# --- the bus's episode ---------------------------------------------------------------------------
+
+def test_a_packet_naming_a_new_episode_resets_no_channel_so_a_duplicate_after_it_is_refused(tmp_path):
+    # In step 1: a packet of episode 7, which never ran, then a second copy of limb 1's packet.
+    _episodes(tmp_path / "bag", {(0, 1): [(0, 7, 1), (1, 0, 1)]})
+    report = audit(tmp_path / "bag")
+    assert report["reject_reasons"] == {"wrong_episode": 1, "duplicate_step": 1}  # as the bus refused them
+    assert report["mismatches"] == [] and report["matches_bus_stats"]
+    assert report["began_after_start_of_episodes"] == []  # a packet's word begins no episode
+
+
+@pytest.mark.parametrize("late", [False, True], ids=["heard the start", "joined late"])
+def test_a_packet_of_another_episode_than_the_bus_s_is_refused_as_the_bus_refused_it(tmp_path, late):
+    # Episode 1's step 2 sent during episode 0, and episode 0's step 3 (one past its end) during episode 1.
+    _episodes(tmp_path / "bag", {(0, 1): [(3, 1, 2)], (1, 1): [(2, 0, 3)]}, late=late)
+    report = audit(tmp_path / "bag")
+    assert report["reject_reasons"] == {"wrong_episode": 2}
+    assert report["mismatches"] == [] and report["matches_bus_stats"] and report["steps"] == 6
+    assert report["began_after_start_of_episodes"] == ([0] if late else [])
+
+
+# --- damaged chunks ------------------------------------------------------------------------------
+
+def test_steps_that_lost_messages_to_a_damaged_chunk_are_damaged_steps_not_mismatches(tmp_path, capsys):
+    _record(tmp_path / "bag", end="at the stop", complete=True, chunk_size=1536)  # chunks end mid-step
+    partly, wholly = _lost_with(_damage_a_chunk(tmp_path / "bag", "middle"))
+    assert partly  # else this test tests nothing
+    report = audit(tmp_path / "bag")
+    assert len(report["damaged_chunks"]) == 1 and report["truncated"] is None and report["truncated_steps"] == 0
+    assert report["damaged_steps"] == len(partly) and report["steps"] == STEPS - len(wholly)
+    assert report["mismatches"] == [] and report["matches_bus_stats"]
+    assert report["whole_steps"] == report["steps"] - report["damaged_steps"]
+    assert report["bits_per_step"] == NUM_LIMBS * BITS_PER_PACKET  # the damaged steps are not averaged in
+    assert main([str(tmp_path / "bag")]) == 0
+    assert f"{report['damaged_steps']} steps that lost messages to a damaged chunk" in capsys.readouterr().err
+    repair(tmp_path / "bag")
+    repaired = audit(tmp_path / "bag")  # the repair's note keeps the chunk's time range
+    assert repaired["repaired"] and repaired["truncated"] is None
+    assert {k: repaired[k] for k in ("damaged_steps", "mismatches", "matches_bus_stats")} == \
+        {k: report[k] for k in ("damaged_steps", "mismatches", "matches_bus_stats")}
+
+
+def test_a_packet_lost_away_from_a_damaged_chunk_is_still_a_mismatch(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", lost={(STEPS - 1, 2)}, complete=True, chunk_size=1536)
+    partly, _ = _lost_with(_damage_a_chunk(tmp_path / "bag", "middle"))
+    report = audit(tmp_path / "bag")
+    assert STEPS - 1 not in partly and report["damaged_steps"] == len(partly) > 0
+    assert _steps(report) == [STEPS - 1] and not report["matches_bus_stats"]
+
+
+def test_messages_orphaned_by_a_damaged_chunk_are_counted_in_the_report(tmp_path, capsys):
+    _record(tmp_path / "bag", end="at the stop", complete=True, chunk_size=1024)
+    _damage_a_chunk(tmp_path / "bag", "first")  # it holds every channel record
+    report = audit(tmp_path / "bag")
+    assert report["orphaned_messages"] > 0 and report["packets"] == 0
+    main([str(tmp_path / "bag")])
+    assert f"{report['orphaned_messages']} later messages on channels defined only in a damaged chunk" \
+        in capsys.readouterr().err
+
+
 # --- rejections over the recorded span -----------------------------------------------------------
 
 def test_rejections_compare_over_the_span_a_late_recording_holds(tmp_path):
@@ -310,6 +445,20 @@ def test_with_the_wrong_key_no_slot_counts_and_every_packet_is_refused(tmp_path)
     assert report["forged_slots"] == 2 and report["ended_before_stop"]  # its STOP is no evidence
     assert report["reject_reasons"] == {"unauthenticated": NUM_LIMBS * STEPS} and report["forged_stats"] == STEPS
     assert report["stats_messages"] == 0 and not report["matches_bus_stats"]  # nothing was compared
+
+
+@pytest.mark.parametrize("where", ["BAG/bus.key", "FLYCNS_BUS_KEY_FILE"])
+def test_a_bad_key_the_audit_finds_by_itself_is_an_audit_message_and_exit_2(tmp_path, monkeypatch, capsys, where):
+    _record(tmp_path / "bag", end="at the stop", key=KEY, complete=True)
+    if where == "BAG/bus.key":
+        (tmp_path / "bag" / auth.RUN_KEY_FILE).write_text("not hex")
+        why = f"{tmp_path / 'bag' / auth.RUN_KEY_FILE}: the bus key is not hex"
+    else:
+        monkeypatch.setenv(auth.KEY_FILE_ENV, str(tmp_path / "gone.key"))
+        why = f"{auth.KEY_FILE_ENV}={tmp_path / 'gone.key'}: No such file or directory"
+    assert main([str(tmp_path / "bag")]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith(f"[audit] {why}") and "Traceback" not in err
 
 
 def test_a_bad_key_file_is_refused_before_the_audit(tmp_path, capsys):

@@ -8,22 +8,28 @@ topics need not be the bus's. MACs are checked when the audit has the run's key 
 the bag as bus.key, or in FLYCNS_BUS_KEY(_FILE)); the report says whether it had one
 (`mac_checked`): without it a forged packet counts as genuine.
 
+The recount follows the bus's episode as the bus did: it moves on, and every channel's last step
+is forgotten, only at a genuine EPISODE_START slot, and a packet of another episode is refused.
+
 A recording may hold only part of the run, and the bag's own slots say which part: one that
 began after an episode started (scripts/record joins a running graph) holds no EPISODE_START
 of that episode, and one that ended before the run did (Ctrl-C, a killed recorder's torn file,
 repaired or not: it is read as it is, never changed) holds no STOP. The steps such a cut left
 without their /bus/stats or some of their packets count as truncated (at the start or at the
 end), not as mismatches, and are left out of the per-step figures; rejections are compared over
-the span of /bus/stats the bag holds.
+the span of /bus/stats the bag holds. So do the steps that lost messages to a damaged chunk
+(bytes changed on disk), as damaged steps.
 """
 from __future__ import annotations
 
 import argparse
 import heapq
+import math
 import os
 import pathlib
 import struct
 import sys
+from bisect import bisect_left, bisect_right
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -33,9 +39,9 @@ import numpy as np
 
 from . import auth, wire
 from .admission import Window
-from .bag import BagMessage, bag_command, read_messages
-from .bus_spec import BITS_PER_PACKET, FULL_BITS_PER_STEP, NUM_LIMBS
-from .metering import BusMeter, StepStats
+from .bag import BagError, BagMessage, DamagedChunk, bag_command, read_messages
+from .bus_spec import BITS_PER_PACKET, NUM_LIMBS
+from .metering import BusMeter, StepStats, mean_bits
 from .schedule import FUTURE_STEPS
 from .topics import ACK_TOPIC, PACKET_CHANNELS, SLOT_TOPICS, STATS_TOPIC
 
@@ -53,13 +59,14 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
     and `mac_checked` says so."""
     key, key_source = choose_key(bag, key, key_source)
     contents = read_messages(bag)
-    coverage = read_coverage(contents.messages, key, torn=contents.truncated is not None)
+    coverage = read_coverage(contents.messages, key, torn=contents.truncated is not None, damaged=contents.damaged)
     count = Recount(key, coverage)
     for i, m in enumerate(replay_order(contents.messages)):
         count.add(i, m)
     steps = sorted(set(count.reported) | set(count.meter.open))
     mismatches, cut = classify(steps, count)
-    whole = [k for k in steps if k not in cut["steps"]]
+    left_out = cut["steps"] | cut["damaged"]
+    whole = [k for k in steps if k not in left_out]
     span = rejections_in_span(count)
     last = count.reported[max(count.reported)] if count.reported else None
     report = {
@@ -73,8 +80,11 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
         "truncated_steps": len(cut["steps"]),
         "truncated_at_start": cut["start"],
         "truncated_at_end": cut["end"],
+        "damaged_steps": len(cut["damaged"]),
         "dropped_bytes": contents.dropped_bytes,
         "damaged_chunks": [d.as_dict() for d in contents.damaged],
+        "orphaned_messages": contents.orphaned,
+        "index_unreadable": contents.index_unreadable,
         "repaired": contents.repaired,
         "steps": len(steps),
         "whole_steps": len(whole),
@@ -97,21 +107,24 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
 
 
 def classify(steps: list[Key], count: Recount) -> tuple[list[dict], dict]:
-    """The steps whose count differs from the bus's: real mismatches, and the ones a cut
-    recording explains ({"steps": those, "start": how many its start cut, "end": its end})."""
-    mismatches, cut = [], {"start": 0, "end": 0, "steps": set()}
+    """The steps whose count differs from the bus's: real mismatches, and the ones the
+    recording explains ({"steps": those a cut explains, "start": how many its start cut, "end":
+    its end, "damaged": the steps a damaged chunk explains})."""
+    mismatches, cut = [], {"start": 0, "end": 0, "steps": set(), "damaged": set()}
     for step in steps:
         mine, theirs = count.meter.stats(*step), count.reported.get(step)
         mismatch = _mismatch(step, mine, theirs)
         if mismatch is None:
             continue
-        ends = _cut_ends(step, mine, theirs, count)
-        if ends is None:
+        why = _explained(step, mine, theirs, count)
+        if why is None:
             mismatches.append(mismatch)
-            continue
-        cut["steps"].add(step)
-        for end in ends:  # a step cut at both ends counts at both
-            cut[end] += 1
+        elif "damaged" in why:  # whatever else it lost, it is not whole: one count
+            cut["damaged"].add(step)
+        else:
+            cut["steps"].add(step)
+            for end in why:  # a step cut at both ends counts at both
+                cut[end] += 1
     return mismatches, cut
 
 
@@ -119,54 +132,63 @@ def choose_key(bag: str | pathlib.Path, key: bytes | None, source: str | None) -
     """The key to check MACs with and where it came from (None, None: the MACs go unchecked)."""
     if key is not None:
         return key, source
-    if (found := auth.finished_run_key(bag)) is not None:
-        return found, str(pathlib.Path(bag) / auth.RUN_KEY_FILE)
-    if (found := auth.key_from_env()) is not None:
-        env = os.environ
-        return found, auth.KEY_ENV if env.get(auth.KEY_ENV) else f"{auth.KEY_FILE_ENV}={env[auth.KEY_FILE_ENV]}"
+    try:
+        if (found := auth.finished_run_key(bag)) is not None:
+            return found, str(pathlib.Path(bag) / auth.RUN_KEY_FILE)
+        if (found := auth.key_from_env()) is not None:
+            env = os.environ
+            return found, auth.KEY_ENV if env.get(auth.KEY_ENV) else f"{auth.KEY_FILE_ENV}={env[auth.KEY_FILE_ENV]}"
+    except (ValueError, OSError) as exc:  # a key meant for this audit that cannot be used: never audit without it
+        raise BagError(f"{exc}; fix it, or give the run's key with --key-file") from None
     return None, None
 
 
 @dataclass
 class Coverage:
-    """Which part of the run a bag holds, as its genuine slots (and the recorder's acks) say."""
+    """Which part of the run a bag holds, as its genuine slots and its damaged chunks say."""
 
     realtime: bool = False
     began: set[int] = field(default_factory=set)  # episodes the recording heard begin
     ended_early: bool = True  # no STOP (or a torn file): the recording may end before the run did
     refused: int = 0  # slots that are not one BusSlot or whose MAC fails: evidence of nothing
+    damaged: list[tuple[int, int]] = field(default_factory=list)  # log-time ranges of the damaged chunks
+
+    def damaged_between(self, after_ns: float, before_ns: float) -> bool:
+        """Whether a damaged chunk held messages logged between these two times."""
+        return any(start <= before_ns and end >= after_ns for start, end in self.damaged)
 
 
-def read_coverage(messages: list[BagMessage], key: bytes | None, torn: bool = False) -> Coverage:
-    """The Coverage of a bag's messages (`torn`: of a file cut short). An episode's EPISODE_START
-    slot in the bag, or the recorder's ack of it (it acks once it hears every writer), means the
-    recording heard all of that episode; the STOP slot, that it lasted to the run's end. With
-    `key`, a slot or ack counts only if its MAC verifies, as the nodes take them
-    (node_common.subscribe_flat)."""
-    from flycns_msgs.msg import BusSlot, SlotAck
+def read_coverage(messages: list[BagMessage], key: bytes | None, torn: bool = False,
+                  damaged: list[DamagedChunk] = ()) -> Coverage:
+    """The Coverage of a bag's messages (`torn`: of a file cut short; `damaged`: its damaged
+    chunks). An episode's EPISODE_START slot in the bag means the recording heard all of that
+    episode; the STOP slot, that it lasted to the run's end. A recorder's ack of EPISODE_START is
+    no such evidence: it names no recorder, and a bag holds every recorder's (start_graph's
+    beside a late scripts/record); a recorder acts on the slots it records, so its own ack comes
+    with the slot in its bag. With `key`, a slot counts only if its MAC verifies, as the nodes
+    take them (auth.open_signed)."""
+    from flycns_msgs.msg import BusSlot
 
-    slots, acks, cov = wire.codec(BusSlot), wire.codec(SlotAck), Coverage()
+    slots = wire.codec(BusSlot)
+    cov = Coverage(damaged=[(d.start_ns, d.end_ns) for d in damaged if d.start_ns is not None])
     for m in messages:
-        if m.topic in SLOT_TOPICS:
-            slot = _genuine(slots, m.data, key)
-            if slot is None:
-                cov.refused += 1
-                continue
-            cov.realtime |= slot.deadline.sec > 0
-            if slot.phase == BusSlot.PHASE_EPISODE_START:
-                cov.began.add(int(slot.episode))
-            elif slot.phase == BusSlot.PHASE_STOP:
-                cov.ended_early = False
-        elif m.topic == ACK_TOPIC:
-            ack = _genuine(acks, m.data, key)
-            if ack is not None and ack.role == SlotAck.ROLE_RECORDER and ack.phase == BusSlot.PHASE_EPISODE_START:
-                cov.began.add(int(ack.episode))
+        if m.topic not in SLOT_TOPICS:
+            continue
+        slot = _genuine(slots, m.data, key)
+        if slot is None:
+            cov.refused += 1
+            continue
+        cov.realtime |= slot.deadline.sec > 0
+        if slot.phase == BusSlot.PHASE_EPISODE_START:
+            cov.began.add(int(slot.episode))
+        elif slot.phase == BusSlot.PHASE_STOP:
+            cov.ended_early = False
     cov.ended_early |= torn
     return cov
 
 
 def replay_order(messages: list[BagMessage]) -> list[BagMessage]:
-    """The messages the recount reads (packets, acks, stats) in the order the bus most likely
+    """The messages the recount reads (packets, slots, acks, stats) in the order the bus most likely
     got them: each topic's as they reached the recorder (one writer, reliable: as they were
     sent), the topics merged by their senders' stamps. The recorder's own order across topics is
     not the bus's: one that lags, as one joining a running graph does while it starts, drains
@@ -175,7 +197,7 @@ def replay_order(messages: list[BagMessage]) -> list[BagMessage]:
     control step."""
     by_topic: dict[str, list[BagMessage]] = {}
     for m in messages:
-        if m.topic in PACKET_CHANNELS or m.topic in (ACK_TOPIC, STATS_TOPIC):
+        if m.topic in PACKET_CHANNELS or m.topic in SLOT_TOPICS or m.topic in (ACK_TOPIC, STATS_TOPIC):
             by_topic.setdefault(m.topic, []).append(m)
     # heapq.merge takes the earliest of the topics' next messages, so a message out of stamp
     # order on its topic (held by a faulty link, or forged) moves no other.
@@ -194,35 +216,58 @@ def _sent_ns(m: BagMessage) -> int:
 
 
 def _genuine(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> Any:
-    """The control message in `raw` if it is well formed and, with `key`, its MAC verifies."""
+    """The control message in `raw` if the nodes would take it (auth.open_signed), else None."""
     try:
-        end = codec.check_frame(raw)
-    except wire.WireError:
+        return auth.open_signed(codec, raw, key)
+    except (wire.WireError, auth.MacMismatch):
         return None
-    if key is not None and not auth.verify_raw(codec, raw, key):
-        return None
-    return codec.deserialize(raw, end)
+
+
+@dataclass
+class TopicRecord:
+    """What a topic's recording holds: the (episode, step) of each message and when it was
+    logged, in order of step. One writer on a reliable topic sends in that order and the
+    recorder logs in the order it hears, so the log times are in that order too."""
+
+    keys: list[Key] = field(default_factory=list)
+    logged_ns: list[int] = field(default_factory=list)
+
+    def before_first(self, key: Key) -> bool:
+        return not self.keys or key < self.keys[0]
+
+    def after_last(self, key: Key) -> bool:
+        return not self.keys or key > self.keys[-1]
+
+    def gap(self, key: Key) -> tuple[float, float]:
+        """When a message of step `key` missing from the topic would have been logged: between
+        its recorded neighbours (unbounded where it has none)."""
+        below, above = bisect_left(self.keys, key), bisect_right(self.keys, key)
+        return (self.logged_ns[below - 1] if below else -math.inf,
+                self.logged_ns[above] if above < len(self.keys) else math.inf)
 
 
 class Recount:
     """The bag's messages recounted in replay order, as the bus metered them when they crossed DDS."""
 
     def __init__(self, key: bytes | None, coverage: Coverage) -> None:
-        from flycns_msgs.msg import BusPacket, BusStats, SlotAck
+        from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck
 
         self.key, self.coverage = key, coverage
         self.packets, self.acks, self.stats_codec = wire.codec(BusPacket), wire.codec(SlotAck), wire.codec(BusStats)
+        self.slots = wire.codec(BusSlot)
         self.refused_stats = 0  # /bus/stats messages that are not one BusStats or whose MAC fails
         self.meter = BusMeter(self.packets, key)
         self.reported: dict[Key, BusStats] = {}
         self.stats_at: list[tuple[int, BusStats]] = []  # (index in the replay, stats) in order
         self.rejected_at: list[int] = []  # index in the replay of each refused packet
         self.per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
-        self.episodes: set[int] = set()
+        self.episode: int | None = None  # the bus's episode (None: not yet known, see _follow)
+        self.episodes: set[int] = set()  # of the packets counted
         self.current: dict[int, int] = {}  # episode -> the current step as the bus knew it
         self.sensed: dict[int, int] = {}  # episode -> the sim's last reported step
-        self.first_packet: dict[Channel, Key] = {}  # first and last (episode, step) recorded per channel
-        self.last_packet: dict[Channel, Key] = {}
+        # (episode, step) and log time of each packet recorded per channel (counted or refused: it
+        # came in), and of each genuine /bus/stats, in replay order
+        self._logged: dict[Channel | str, list[tuple[Key, int]]] = {}
 
     @property
     def rejected(self) -> int:
@@ -230,60 +275,96 @@ class Recount:
 
     @cached_property
     def began_late(self) -> set[int]:
-        """The episodes the bag holds packets or stats of but did not hear begin (read once
-        every message is added)."""
+        """The episodes the bag holds counted packets or genuine stats of but did not hear begin
+        (read once every message is added)."""
         return (self.episodes | {k[0] for k in self.reported}) - self.coverage.began
 
+    @cached_property
+    def recorded(self) -> dict[Channel | str, TopicRecord]:
+        """Per channel (and STATS_TOPIC), what its recording holds (read once every message is added)."""
+        records = {}
+        for topic, entries in self._logged.items():
+            entries = sorted(entries)
+            records[topic] = TopicRecord([k for k, _ in entries], [t for _, t in entries])
+        return records
+
     def add(self, i: int, m: BagMessage) -> None:
+        if (where := PACKET_CHANNELS.get(m.topic)) is not None:
+            self._packet(i, m, where)
+        elif m.topic in SLOT_TOPICS:
+            self._slot(m.data)
+        elif m.topic == ACK_TOPIC:
+            self._ack(m.data)
+        elif m.topic == STATS_TOPIC:
+            self._stats(i, m)
+
+    def _follow(self, episode: int, starts: bool = False) -> None:
+        """The bus's episode, from its genuine control messages: it moves on, and every channel's
+        last step is forgotten, only at an EPISODE_START of another episode (as at
+        schedule.BusSchedule.start_episode: its repeats reset nothing). A bag that joined an
+        episode late holds no EPISODE_START of it: the first genuine slot, sim report or
+        /bus/stats it holds names it."""
+        if starts and episode != self.episode:
+            self.meter.new_episode()
+        if starts or self.episode is None:
+            self.episode = episode
+
+    def _slot(self, raw: bytes) -> None:
+        from flycns_msgs.msg import BusSlot
+
+        if (slot := _genuine(self.slots, raw, self.key)) is not None:
+            self._follow(int(slot.episode), starts=slot.phase == BusSlot.PHASE_EPISODE_START)
+
+    def _ack(self, raw: bytes) -> None:
         from flycns_msgs.msg import BusSlot, SlotAck
 
-        if (where := PACKET_CHANNELS.get(m.topic)) is not None:
-            self._packet(i, m.data, where)
-        elif m.topic == ACK_TOPIC:
-            ack = _genuine(self.acks, m.data, self.key)  # the bus takes only these
-            if ack is not None and ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
-                episode = int(ack.episode)
-                self.sensed[episode] = max(self.sensed.get(episode, 0), int(ack.step))
-                if self.coverage.realtime:
-                    self.current[episode] = self.sensed[episode]
-        elif m.topic == STATS_TOPIC:
-            stats = _genuine(self.stats_codec, m.data, self.key)
-            if stats is None:  # the bus's own statistics verify; these are evidence of nothing
-                self.refused_stats += 1
-                return
-            self.reported[(int(stats.episode), int(stats.step))] = stats
-            self.stats_at.append((i, stats))
-            if not self.coverage.realtime:
-                self.current[int(stats.episode)] = int(stats.step) + 1
+        ack = _genuine(self.acks, raw, self.key)  # the bus takes only these
+        if ack is not None and ack.role == SlotAck.ROLE_SIM and ack.phase == BusSlot.PHASE_SENSE:
+            episode = int(ack.episode)
+            self._follow(episode)
+            self.sensed[episode] = max(self.sensed.get(episode, 0), int(ack.step))
+            if self.coverage.realtime:
+                self.current[episode] = self.sensed[episode]
 
-    def _packet(self, i: int, raw: bytes, where: tuple[Any, int]) -> None:
+    def _stats(self, i: int, m: BagMessage) -> None:
+        stats = _genuine(self.stats_codec, m.data, self.key)
+        if stats is None:  # the bus's own statistics verify; these are evidence of nothing
+            self.refused_stats += 1
+            return
+        key = (int(stats.episode), int(stats.step))
+        self._follow(key[0])
+        self.reported[key] = stats
+        self.stats_at.append((i, stats))
+        self._logged.setdefault(STATS_TOPIC, []).append((key, m.log_time_ns))
+        if not self.coverage.realtime:
+            self.current[key[0]] = key[1] + 1
+
+    def _packet(self, i: int, m: BagMessage, where: tuple[Any, int]) -> None:
         try:
-            claimed = self.packets.deserialize(raw)
+            claimed = self.packets.deserialize(m.data)
         except wire.WireError:  # the meter counts it as malformed, once, as the bus did
             claimed = None
-        episode = None if claimed is None else int(claimed.episode)
-        if episode is not None and episode not in self.episodes:  # as the bus does at each episode start
-            self.episodes.add(episode)
-            self.meter.new_episode()
-        _, rejection = self.meter.packet(raw, where[0], where[1], self._window(episode))
+        msg, rejection = self.meter.packet(m.data, where[0], where[1], self._window())
         if claimed is not None:
             # Counted or refused (a forged MAC included), it came in: its topic was not cut before
             # or after the step it names. A forger's step numbers only narrow what a cut explains.
-            channel, at = (int(where[0]), where[1]), (episode, int(claimed.step))
-            self.first_packet[channel] = min(self.first_packet.get(channel, at), at)
-            self.last_packet[channel] = max(self.last_packet.get(channel, at), at)
+            at = (int(claimed.episode), int(claimed.step))
+            self._logged.setdefault((int(where[0]), where[1]), []).append((at, m.log_time_ns))
         if rejection is None:
             self.per_limb[int(where[0]), where[1]] += 1
+            self.episodes.add(int(msg.episode))
         else:
             self.rejected_at.append(i)
 
-    def _window(self, episode: int | None) -> Window:
+    def _window(self) -> Window:
         """The bus's window (schedule.BusSchedule.window), rebuilt from what the bag holds. The
         bus starts an episode at step 0; of an episode the recording joined late, the sim's step
-        is unknown until its first report is in, and so is how far ahead a packet may be."""
-        now = self.current.get(episode)
-        sensed = self.sensed.get(episode, 0 if episode in self.coverage.began else None)
-        return Window(None, None if now is None else now - 1, None if sensed is None else sensed + FUTURE_STEPS)
+        is unknown until its first report is in, and so is how far ahead a packet may be (and
+        until the bag names the bus's episode, which episode a packet may be of)."""
+        now = self.current.get(self.episode)
+        sensed = self.sensed.get(self.episode, 0 if self.episode in self.coverage.began else None)
+        return Window(self.episode, None if now is None else now - 1,
+                      None if sensed is None else sensed + FUTURE_STEPS)
 
 
 def _mismatch(key: tuple[int, int], mine: StepStats, theirs: BusStats | None) -> dict | None:
@@ -298,32 +379,36 @@ def _mismatch(key: tuple[int, int], mine: StepStats, theirs: BusStats | None) ->
             "bag_wire_bytes": mine.wire_bytes, "stats_wire_bytes": theirs_wire}
 
 
-def _cut_ends(key: Key, mine: StepStats, theirs: BusStats | None, count: Recount) -> set[str] | None:
-    """Which ends of a cut recording ("start", "end") explain a step's disagreement; None if
-    they do not (a real mismatch).
+def _explained(key: Key, mine: StepStats, theirs: BusStats | None, count: Recount) -> set[str] | None:
+    """What explains a step's disagreement: the ends of a cut recording ("start", "end") or a
+    damaged chunk ("damaged"); None if nothing does (a real mismatch).
 
     Each topic reaches the recorder in order (one writer, reliable), so a recording that began
     late lacks a prefix of every topic, and one that ended early a suffix: the /bus/stats of the
     steps before the first (after the last) one recorded, and the packets on a topic before its
-    first (after its last) recorded one. Anything else (a packet the bus did not count, a lost
+    first (after its last) recorded one. A damaged chunk takes what was logged while it was
+    filled: a message is missing for that if a damaged chunk's time range falls between its
+    topic's recorded neighbours of it. Anything else (a packet the bus did not count, a lost
     packet with earlier and later ones on its topic, other wire bytes for the same packets) is a
     real mismatch; so is anything missing from an episode the recording heard begin, at its start."""
     start = key[0] in count.began_late
     end = count.coverage.ended_early
-    ends: set[str] = set()
+    why: set[str] = set()
 
-    def explained(before_first: bool, after_last: bool) -> bool:
-        if start and before_first:
-            ends.add("start")
-        elif end and after_last:
-            ends.add("end")
+    def explained(topic: Channel | str) -> bool:
+        record = count.recorded.get(topic, TopicRecord())
+        if start and record.before_first(key):
+            why.add("start")
+        elif end and record.after_last(key):
+            why.add("end")
+        elif count.coverage.damaged_between(*record.gap(key)):
+            why.add("damaged")
         else:
             return False
         return True
 
     if theirs is None:
-        stats = count.reported
-        return ends if explained(not stats or key < min(stats), not stats or key > max(stats)) else None
+        return why if explained(STATS_TOPIC) else None
     masks = (theirs.ascending_sent_mask_limbs, theirs.descending_sent_mask_limbs)
     wire_bytes = (int(theirs.ascending_wire_bytes), int(theirs.descending_wire_bytes))
     for d in (0, 1):
@@ -332,11 +417,9 @@ def _cut_ends(key: Key, mine: StepStats, theirs: BusStats | None, count: Recount
         bytes_fit = mine.wire_bytes[d] == wire_bytes[d] if got == sent else mine.wire_bytes[d] < wire_bytes[d]
         if not got <= sent or not bytes_fit:
             return None
-        for i in sent - got:
-            first, last = count.first_packet.get((d, i)), count.last_packet.get((d, i))
-            if not explained(first is None or first > key, last is None or last < key):
-                return None
-    return ends
+        if not all(explained((d, i)) for i in sent - got):
+            return None
+    return why
 
 
 def rejections_in_span(count: Recount) -> tuple[int, int] | None:
@@ -358,24 +441,23 @@ def _per_step_figures(steps: list[StepStats], last: BusStats | None) -> dict:
     """Bits per step (in all, per direction, per limb), their histogram and the budget check,
     over the steps the bag holds whole."""
     n = max(len(steps), 1)
-    bits = np.array([s.bits for s in steps], dtype=np.int64).reshape(-1, 2)
-    total = bits.sum(axis=1)
+    bits = mean_bits([s.bits for s in steps])
     sent = np.array([[[s.sent_mask[d] >> i & 1 for i in range(NUM_LIMBS)] for d in (0, 1)] for s in steps],
                     dtype=np.int64).reshape(-1, 2, NUM_LIMBS).sum(axis=0)
     budget = float(last.budget_bits_per_step) if last is not None else 0.0
-    histogram = Counter(int(b) // BITS_PER_PACKET for b in total)
+    histogram = Counter(sum(s.bits) // BITS_PER_PACKET for s in steps)
     return {
-        "bits_per_step": float(total.sum() / n),
-        "bits_up_per_step": float(bits[:, 0].sum() / n),
-        "bits_down_per_step": float(bits[:, 1].sum() / n),
-        "fraction_of_full": float(total.sum() / n / FULL_BITS_PER_STEP),
+        "bits_per_step": bits.total,
+        "bits_up_per_step": bits.up,
+        "bits_down_per_step": bits.down,
+        "fraction_of_full": bits.fraction_of_full,
         "bits_per_step_per_limb": {
             "ascending": (sent[0] * BITS_PER_PACKET / n).round(2).tolist(),
             "descending": (sent[1] * BITS_PER_PACKET / n).round(2).tolist(),
         },
         "packets_per_step_histogram": {str(k): histogram[k] for k in sorted(histogram)},
         "budget_bits_per_step": budget,
-        "within_budget": bool(budget <= 0 or total.sum() / n <= budget),
+        "within_budget": bool(budget <= 0 or bits.total <= budget),
     }
 
 
@@ -406,9 +488,18 @@ def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
     if report["truncated"]:
         how = "" if report["repaired"] else f" (read as it is; scripts/record --repair {bag} makes the file complete)"
         lines.append(f"warning: the recording is truncated ({report['truncated']}){how}")
+    if report["index_unreadable"]:
+        lines.append(f"warning: {report['index_unreadable']}: the MCAP reader cannot read this file's index, "
+                     f"so it was read record by record (scripts/record --repair {bag} rebuilds it)")
     for d in report["damaged_chunks"]:
         lines.append(f"warning: {d['file']}: the chunk at byte {d['offset']} ({d['bytes']} bytes) {d['why']}: "
                      "its messages are missing from this audit")
+    if report["orphaned_messages"]:
+        lines.append(f"warning: {report['orphaned_messages']} later messages on channels defined only in a "
+                     "damaged chunk are missing from this audit")
+    if report["damaged_steps"]:
+        lines.append(f"{report['damaged_steps']} steps that lost messages to a damaged chunk count as damaged, "
+                     "not as mismatches, and are left out of the per-step figures")
     if report["forged_stats"]:
         how = "malformed or fail their MAC" if report["mac_checked"] else "malformed"
         lines.append(f"warning: {report['forged_stats']} /bus/stats messages are {how}: left out of the audit")
