@@ -40,7 +40,10 @@ SIGNED_WHOLE = (Kind.CONTROL, Kind.DATA)
 Signer = Callable[[wire.FlatCodec, bytes, bytes | None], bytes]
 SIGNERS: dict[Kind, Signer] = {Kind.CONTROL: auth.sign_raw, Kind.DATA: auth.sign_raw, Kind.STATS: auth.sign_raw,
                                Kind.PACKET: auth.sign_packet}
-STATS_DEPTH = 100  # /bus/stats: a slow listener may lag this many steps before it loses one
+# /bus/stats: the steps a slow listener may lag before it loses one. A sample the transport drops
+# is resent only after the reader answers a heartbeat (Fast DDS's periodic one comes every 3 s by
+# default), so the writer must still hold it then: 1000 steps are 5 s of lockstep at 200 steps/s.
+STATS_DEPTH = 1000
 
 def param(node: Node, name: str, default: Any, description: str = "") -> Any:
     """Declare a parameter and return its value, converted to the type of `default`.
