@@ -23,10 +23,14 @@ def _claim_domain(first: int | None = None):
     start = os.getpid() % len(TEST_DOMAINS) if first is None else TEST_DOMAINS.index(first)
     for k in range(len(TEST_DOMAINS)):
         domain = TEST_DOMAINS[(start + k) % len(TEST_DOMAINS)]
-        lock = open(f"/tmp/flycns-test-ros-domain-{domain}.lock", "a")
+        path = f"/tmp/flycns-test-ros-domain-{domain}.lock"
+        try:  # another user's lock file can be read (flock needs no more), not opened for writing
+            lock = open(path, "r") if os.path.exists(path) else open(path, "a")
+        except OSError:
+            continue
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        except OSError:
             lock.close()
             continue
         return domain, lock
