@@ -83,5 +83,28 @@ def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monke
         assert exc.errno == 28
     else:
         raise AssertionError("the export did not fail")
+    assert _snapshot(folder) == before  # a staging folder left behind would be in it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]
+
+
+def test_a_swap_that_fails_at_the_last_move_puts_the_old_policy_back(tmp_path, monkeypatch):
+    from flycns_learning import policy_io
+
+    folder = tmp_path / "pol"
+    shutil.copytree(SHIPPED, folder)
+    before = _snapshot(folder)
+    replace = policy_io.os.replace
+
+    def cross_device(src, dst):
+        if pathlib.Path(dst).name == "manifest.json" and ".export-" in str(src):
+            raise OSError(18, "Invalid cross-device link")
+        replace(src, dst)
+
+    monkeypatch.setattr(policy_io.os, "replace", cross_device)
+    try:
+        policy_io.export_checkpoint(SHIPPED / "checkpoint.pt", folder, replace=True)
+    except OSError as exc:
+        assert exc.errno == 18
+    else:
+        raise AssertionError("the export did not fail")
     assert _snapshot(folder) == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]  # no staging folder left behind

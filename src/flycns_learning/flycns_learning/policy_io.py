@@ -1,6 +1,7 @@
 """Checkpoint -> Policy, and checkpoint -> exported policy folder with a complete manifest."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -78,9 +79,11 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     """Export a checkpoint to out_dir. A folder already holding a policy is refused (its manifest
     keeps evaluations a new export would drop) unless `replace`, which removes its manifest and
     artifacts (a stale checkpoint.pt beside new artifacts would resume something else); a folder
-    holding the checkpoint being exported is refused even so. Everything is written into a staging
-    folder beside out_dir first, so an export that fails (a checkpoint that cannot be read raises
-    CheckpointError, TorchScript, a full disk) leaves out_dir as it was."""
+    holding the checkpoint being exported is refused even so. The export is written into a staging
+    folder inside out_dir first (the same filesystem, so every move is a rename), and the old files
+    are set aside, not deleted, until the new ones are in, the manifest last: an export that fails
+    (a checkpoint that cannot be read raises CheckpointError, TorchScript, a full disk) leaves
+    out_dir as it was."""
     policy, ck = policy_from_checkpoint(ck_path)
     out = pathlib.Path(out_dir)
     old = policy_files(out)
@@ -91,21 +94,42 @@ def export_checkpoint(ck_path, out_dir, gate_mode: str | None = None, copy_check
     if any(p.resolve() == source for p in old):
         raise FileExistsError(f"{ck_path} lies in {out}, which the export would replace: export into another folder")
     man = manifest_from_checkpoint(ck, gate_mode)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.export-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
+    staging, aside = out / f".export-{os.getpid()}", out / f".replaced-{os.getpid()}"
+    for folder in (staging, aside):
+        shutil.rmtree(folder, ignore_errors=True)
     try:
         export_policy(policy, staging, man)
         if copy_checkpoint:
             slim_checkpoint(ck, staging / "checkpoint.pt")
-        out.mkdir(exist_ok=True)
-        for p in old:
-            p.unlink()
-        for p in sorted(staging.iterdir()):
-            os.replace(p, out / p.name)
+        _swap_in(staging, aside, old, out)
+        shutil.rmtree(aside)  # the replaced policy, once the new one is whole
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            aside.rmdir()  # empty after a failed swap put the old files back; kept if it could not
     return out
+
+
+def _swap_in(staging: pathlib.Path, aside: pathlib.Path, old: list[pathlib.Path], out: pathlib.Path) -> None:
+    """Move the old policy files into `aside` and the staged ones into `out`, manifest last; on
+    any failure put everything back as it was."""
+    aside.mkdir()
+    moved: list[tuple[pathlib.Path, pathlib.Path]] = []
+    new = sorted(staging.iterdir(), key=lambda p: p.name == "manifest.json")
+    try:
+        for p in old:
+            os.replace(p, aside / p.name)
+            moved.append((aside / p.name, p))
+        for p in new:
+            os.replace(p, out / p.name)
+            moved.append((out / p.name, None))
+    except BaseException:
+        for now, was in reversed(moved):
+            if was is None:
+                now.unlink(missing_ok=True)
+            else:
+                os.replace(now, was)
+        raise
 
 
 def read_manifest(policy_dir: str | pathlib.Path) -> dict:
