@@ -35,7 +35,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
-            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), lagging: bool = False,
+            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
+            lagging: bool = False,
             recorder_ack: bool = False, complete: bool = False, chunk_size: int = CHUNK_SIZE) -> None:
     """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
     ack, all four limbs ascending, the bus's stats; then STOP), cut as a recorder would cut it.
@@ -52,7 +53,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
     packet's MAC is wrong, and the bus (with the key) refused it. `forged_stats` steps: after the
     bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC;
-    `malformed_stats` steps: the bus's stats cut to 20 bytes. `lagging`: the recorder, busy
+    `malformed_stats` steps: the bus's stats cut to 20 bytes; `stats_before_mac`: every stats
+    message as an older version wrote it, without the trailing mac (CDR padding added). `lagging`: the recorder, busy
     starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
     in turn (their stamps say when they were sent; otherwise stamp and log time agree).
     `recorder_ack`: another recorder's ack of EPISODE_START, heard at the episode start.
@@ -99,6 +101,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             writes.append((STATS_TOPIC, _control(stats, key, _at(step, 8))))
         if step in malformed_stats:
             writes = [(t, raw[:20] if t == STATS_TOPIC else raw) for t, raw in writes]
+        if stats_before_mac:
+            writes = [(t, _without_mac(raw) if t == STATS_TOPIC else raw) for t, raw in writes]
         if step in forged_stats:
             forged = BusStats(episode=0, step=step, total_rejected=total_rejected, authenticated=key is not None)
             forged.mac = np.full(8, 0xAA, np.uint8)
@@ -120,6 +124,11 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
         bag.close()
     else:
         bag.flush()  # what a kill after the last flush leaves: no summary, no footer
+
+
+def _without_mac(raw: bytes) -> bytes:
+    old = raw[:-auth.MAC_BYTES]
+    return old + bytes(-(len(old) - 4) % 4)
 
 
 def _at(step: int, ms: int = 0) -> int:
@@ -437,6 +446,15 @@ def test_malformed_bus_stats_are_counted_not_a_crash(tmp_path):
     _record(tmp_path / "bag", end="at the stop", malformed_stats={6}, complete=True)
     report = audit(tmp_path / "bag")
     assert report["forged_stats"] == 1 and _steps(report) == [6]  # its packets, and no stats of the bus
+
+
+def test_a_bag_from_before_bus_stats_carried_a_mac_is_named_as_such_and_fails(tmp_path, capsys):
+    _record(tmp_path / "bag", end="at the stop", stats_before_mac=True, complete=True)
+    report = audit(tmp_path / "bag")
+    assert report["stats_before_mac"] == report["forged_stats"] == STEPS and not report["matches_bus_stats"]
+    assert main([str(tmp_path / "bag")]) == 1
+    err = capsys.readouterr().err
+    assert "before it carried a MAC" in err and "are malformed" not in err
 
 
 def test_with_the_wrong_key_no_slot_counts_and_every_packet_is_refused(tmp_path):

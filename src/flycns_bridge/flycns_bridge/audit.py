@@ -96,6 +96,7 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
         "forged_slots": coverage.refused,
         "stats_messages": len(count.reported),
         "forged_stats": count.refused_stats,
+        "stats_before_mac": count.stats_before_mac,
         "stats_total_rejected": int(last.total_rejected) if last is not None else None,
         "rejected_in_stats_span": span[0] if span else None,
         "stats_rejected_in_span": span[1] if span else None,
@@ -215,6 +216,15 @@ def _sent_ns(m: BagMessage) -> int:
     return min(stamp, m.log_time_ns) if stamp > 0 else m.log_time_ns
 
 
+def _before_mac(codec: wire.FlatCodec, raw: bytes) -> bool:
+    """Whether `raw` has the length of a message without its trailing MAC_BYTES `mac` field (the
+    layout BusStats had before it carried one), CDR padding included."""
+    if len(raw) < 17:
+        return False
+    size = codec.layout(wire.body_start(raw)).size - auth.MAC_BYTES
+    return size <= len(raw) <= size + -(size - 4) % wire.CDR_PADDING
+
+
 def _genuine(codec: wire.FlatCodec, raw: bytes, key: bytes | None) -> Any:
     """The control message in `raw` if the nodes would take it (auth.open_signed), else None."""
     try:
@@ -256,6 +266,7 @@ class Recount:
         self.packets, self.acks, self.stats_codec = wire.codec(BusPacket), wire.codec(SlotAck), wire.codec(BusStats)
         self.slots = wire.codec(BusSlot)
         self.refused_stats = 0  # /bus/stats messages that are not one BusStats or whose MAC fails
+        self.stats_before_mac = 0  # of those, ones of the length BusStats had before it carried a MAC
         self.meter = BusMeter(self.packets, key)
         self.reported: dict[Key, BusStats] = {}
         self.stats_at: list[tuple[int, BusStats]] = []  # (index in the replay, stats) in order
@@ -330,6 +341,7 @@ class Recount:
         stats = _genuine(self.stats_codec, m.data, self.key)
         if stats is None:  # the bus's own statistics verify; these are evidence of nothing
             self.refused_stats += 1
+            self.stats_before_mac += _before_mac(self.stats_codec, m.data)
             return
         key = (int(stats.episode), int(stats.step))
         self._follow(key[0])
@@ -500,9 +512,13 @@ def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
     if report["damaged_steps"]:
         lines.append(f"{report['damaged_steps']} steps that lost messages to a damaged chunk count as damaged, "
                      "not as mismatches, and are left out of the per-step figures")
-    if report["forged_stats"]:
+    if report["stats_before_mac"]:
+        lines.append(f"error: {report['stats_before_mac']} /bus/stats messages have the layout BusStats had "
+                     "before it carried a MAC: a bag recorded by an older version, which this audit cannot read")
+    if report["forged_stats"] > report["stats_before_mac"]:
         how = "malformed or fail their MAC" if report["mac_checked"] else "malformed"
-        lines.append(f"warning: {report['forged_stats']} /bus/stats messages are {how}: left out of the audit")
+        lines.append(f"warning: {report['forged_stats'] - report['stats_before_mac']} /bus/stats messages are "
+                     f"{how}: left out of the audit")
     if not report["stats_messages"]:
         lines.append("error: the bag holds no genuine /bus/stats: nothing to hold its packets against"
                      + (" (the wrong key?)" if report["mac_checked"] else ""))
