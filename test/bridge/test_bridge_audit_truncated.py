@@ -161,9 +161,10 @@ def _steps(report: dict) -> list[int]:
 
 
 def _episodes(folder: pathlib.Path, extra: dict[tuple[int, int], list[tuple[int, int, int]]],
-              late: bool = False) -> None:
+              late: bool = False, lost_start: int | None = None) -> None:
     """A keyless lockstep recording of episodes 0 and 1 of 3 steps each, to the STOP: each
-    begins with its EPISODE_START (but for episode 0 if the recording joined `late`), then per
+    begins with its EPISODE_START (but for episode 0 if the recording joined `late`, and for
+    episode `lost_start`, whose slot the recording lost), then per
     step the sim's sense ack, the four limbs' packets, the `extra` packets of (episode, step) as
     (limb, episode, step) they name, each refused by the bus, and the bus's stats."""
     bag = BagWriter(folder)
@@ -173,7 +174,7 @@ def _episodes(folder: pathlib.Path, extra: dict[tuple[int, int], list[tuple[int,
         bag.add_topic(topic, f"flycns_msgs/msg/{type_name}", qos_yaml(True, 64))
     t, total_rejected = 0, 0  # t: the step's 10 ms of wall clock (_at)
     for episode in (0, 1):
-        if episode or not late:
+        if (episode or not late) and episode != lost_start:
             start = BusSlot(bus_id=BUS, episode=episode, phase=BusSlot.PHASE_EPISODE_START)
             bag.write(SLOT_TOPIC, _control(start, None, _at(t)), _at(t))
         for step in range(3):
@@ -305,6 +306,19 @@ def test_a_recorder_that_wrote_its_first_steps_topic_by_topic_is_replayed_in_the
     report = audit(tmp_path / "bag")
     assert report["rejected"] == 0 and report["mismatches"] == [] and report["matches_bus_stats"]
     assert report["truncated_steps"] == (0 if start == "at the episode start" else 1)
+
+
+def test_a_lost_episode_start_is_followed_from_the_next_episode_s_genuine_reports(tmp_path):
+    _episodes(tmp_path / "bag", {}, lost_start=1)
+    report = audit(tmp_path / "bag")
+    assert report["matches_bus_stats"] and report["rejected"] == 0, report["mismatches"]
+    assert report["began_after_start_of_episodes"] == [1] and report["steps"] == 6
+
+
+def test_a_straggler_of_an_earlier_episode_does_not_move_the_audit_back(tmp_path):
+    _episodes(tmp_path / "bag", {(1, 1): [(2, 0, 2)]}, lost_start=1)  # episode 0's step 2 again, in episode 1
+    report = audit(tmp_path / "bag")
+    assert report["rejected"] == 1 and report["matches_bus_stats"], report["mismatches"]
 
 
 def test_another_recorder_s_ack_of_the_episode_start_is_no_evidence_that_this_bag_heard_it(tmp_path):

@@ -273,6 +273,7 @@ class Recount:
         self.rejected_at: list[int] = []  # index in the replay of each refused packet
         self.per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
         self.episode: int | None = None  # the bus's episode (None: not yet known, see _follow)
+        self.followed: set[int] = set()  # every episode it has been
         self.episodes: set[int] = set()  # of the packets counted
         self.current: dict[int, int] = {}  # episode -> the current step as the bus knew it
         self.sensed: dict[int, int] = {}  # episode -> the sim's last reported step
@@ -314,11 +315,16 @@ class Recount:
         last step is forgotten, only at an EPISODE_START of another episode (as at
         schedule.BusSchedule.start_episode: its repeats reset nothing). A bag that joined an
         episode late holds no EPISODE_START of it: the first genuine slot, sim report or
-        /bus/stats it holds names it."""
+        /bus/stats it holds names it. So does one that lost a later EPISODE_START (to a damaged
+        chunk, or a slot reader that matched late): a genuine message of an episode it never
+        followed before starts that one (a straggler of an earlier episode moves nothing)."""
+        if not starts and self.episode is not None and episode not in self.followed:
+            starts = True
         if starts and episode != self.episode:
             self.meter.new_episode()
         if starts or self.episode is None:
             self.episode = episode
+            self.followed.add(episode)
 
     def _slot(self, raw: bytes) -> None:
         from flycns_msgs.msg import BusSlot
