@@ -35,7 +35,7 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
-            forged_stats: set[int] = frozenset(), malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
+            forged_stats: set[int] = frozenset(), forged_ahead: bool = False, malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
             lagging: bool = False,
             recorder_ack: bool = False, complete: bool = False, chunk_size: int = CHUNK_SIZE) -> None:
     """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
@@ -52,7 +52,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     topic, which the bus counted as refused. `earlier_rejections`: the bus's total before the
     recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
     packet's MAC is wrong, and the bus (with the key) refused it. `forged_stats` steps: after the
-    bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC;
+    bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC (stamped,
+    and logged, 5 steps ahead with `forged_ahead`);
     `malformed_stats` steps: the bus's stats cut to 20 bytes; `stats_before_mac`: every stats
     message as an older version wrote it, without the trailing mac (CDR padding added). `lagging`: the recorder, busy
     starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
@@ -106,7 +107,7 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
         if step in forged_stats:
             forged = BusStats(episode=0, step=step, total_rejected=total_rejected, authenticated=key is not None)
             forged.mac = np.full(8, 0xAA, np.uint8)
-            writes.append((STATS_TOPIC, _control(forged, None, _at(step, 9))))
+            writes.append((STATS_TOPIC, _control(forged, None, _at(step + 5 if forged_ahead else step, 9))))
         sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step)
         sent = [(ACK_TOPIC, _control(sensed, key, _at(step)))] + writes
         if lagging and step < first + LAG:
@@ -454,6 +455,13 @@ def test_forged_bus_stats_are_refused_with_the_key_and_fool_the_audit_without_it
     assert keyed["forged_stats"] == 1 and keyed["stats_messages"] == STEPS and keyed["matches_bus_stats"]
     unkeyed = audit(tmp_path / "bag")
     assert unkeyed["forged_stats"] == 0 and _steps(unkeyed) == [4]  # the forged count replaced the bus's
+
+
+def test_a_forged_stats_stamped_ahead_holds_back_none_of_the_bus_s_own(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", key=KEY, forged_stats={2}, forged_ahead=True, complete=True)
+    report = audit(tmp_path / "bag", KEY)
+    assert report["forged_stats"] == 1 and report["rejected"] == 0 and report["matches_bus_stats"], \
+        report["mismatches"]
 
 
 def test_malformed_bus_stats_are_counted_not_a_crash(tmp_path):
