@@ -1,10 +1,13 @@
 """scripts/export_policy never overwrites a policy folder unasked and refuses a bad checkpoint
 before touching anything."""
+import errno
 import json
 import pathlib
 import shutil
 import subprocess
 import sys
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "policies" / "full"
@@ -64,6 +67,15 @@ def test_a_checkpoint_is_never_exported_over_its_own_folder_even_with_force(tmp_
     assert _snapshot(folder) == before
 
 
+def _replacing_fails_with(folder: pathlib.Path, code: int) -> None:
+    """Export the shipped checkpoint over `folder` in process (--force) and expect OSError `code`."""
+    from flycns_learning import policy_io
+
+    with pytest.raises(OSError) as failed:
+        policy_io.export_checkpoint(SHIPPED / "checkpoint.pt", folder, replace=True)
+    assert failed.value.errno == code
+
+
 def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
     from flycns_learning import policy_io
 
@@ -74,15 +86,10 @@ def test_an_export_that_fails_midway_leaves_the_folder_as_it_was(tmp_path, monke
     def full_disk(policy, out_dir, manifest):
         pathlib.Path(out_dir).mkdir(parents=True)
         (pathlib.Path(out_dir) / "limb.pt").write_bytes(b"half an artifact")
-        raise OSError(28, "No space left on device")
+        raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(policy_io, "export_policy", full_disk)
-    try:
-        policy_io.export_checkpoint(SHIPPED / "checkpoint.pt", folder, replace=True)
-    except OSError as exc:
-        assert exc.errno == 28
-    else:
-        raise AssertionError("the export did not fail")
+    _replacing_fails_with(folder, errno.ENOSPC)
     assert _snapshot(folder) == before  # a staging folder left behind would be in it
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pol"]
 
@@ -97,14 +104,9 @@ def test_a_swap_that_fails_at_the_last_move_puts_the_old_policy_back(tmp_path, m
 
     def cross_device(src, dst):
         if pathlib.Path(dst).name == "manifest.json" and ".export-" in str(src):
-            raise OSError(18, "Invalid cross-device link")
+            raise OSError(errno.EXDEV, "Invalid cross-device link")
         replace(src, dst)
 
     monkeypatch.setattr(policy_io.os, "replace", cross_device)
-    try:
-        policy_io.export_checkpoint(SHIPPED / "checkpoint.pt", folder, replace=True)
-    except OSError as exc:
-        assert exc.errno == 18
-    else:
-        raise AssertionError("the export did not fail")
+    _replacing_fails_with(folder, errno.EXDEV)
     assert _snapshot(folder) == before
