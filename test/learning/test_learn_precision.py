@@ -1,14 +1,17 @@
 """bf16 training: matrix products in bfloat16, outputs and loss terms in float32."""
+import json
+
 import pytest
 import torch
 
 from fake_env import FakeEnv
 from flycns_learning.bus import BusState, StoredGates
 from flycns_learning.model import Critic, Policy
-from flycns_learning.config import CommConfig, PPOConfig
+from flycns_learning import precision
+from flycns_learning.config import CommConfig, PPOConfig, default_config
 from flycns_learning.model import ActorCritic
 from flycns_learning.ppo import ppo_losses
-from flycns_learning.runner import collect_rollout
+from flycns_learning.runner import Trainer, collect_rollout
 from flycns_learning.storage import compute_gae
 
 
@@ -60,3 +63,24 @@ def test_compiled_loss_equals_the_eager_one():
 def test_unknown_precision_is_refused():
     with pytest.raises(ValueError, match="precision must be one of"):
         ActorCritic(Policy("central", 0.3), Critic(), CommConfig("central"), "fp16")
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bf16_only_on_a_cpu_with_native_bf16(monkeypatch, native):
+    monkeypatch.setattr(precision, "native_bf16", lambda: native)
+    assert precision.resolve("auto") == ("bf16" if native else "fp32")
+    assert precision.resolve("fp32") == "fp32" and precision.resolve("bf16") == "bf16"
+    with pytest.raises(ValueError, match="precision must be one of"):
+        precision.resolve("fp16")
+
+
+def test_a_trainer_records_the_precision_it_resolved_in_its_config_and_segments(monkeypatch, tmp_path):
+    monkeypatch.setattr(precision, "native_bf16", lambda: False)
+    cfg = default_config("central", out_dir=str(tmp_path), total_steps=4 * 3, seed=0, compile_update=False)
+    assert cfg.precision == "auto"
+    cfg.ppo.num_envs, cfg.ppo.unroll, cfg.ppo.epochs, cfg.ppo.minibatches = 4, 3, 1, 1
+    t = Trainer(cfg, env_factory=lambda: FakeEnv(4, seed=0), log=lambda s: None)
+    assert t.cfg.precision == t.ac.precision == "fp32"
+    t.run()
+    assert json.loads((tmp_path / "config.json").read_text())["precision"] == "fp32"
+    assert t.history["segments"][-1]["precision"] == "fp32"

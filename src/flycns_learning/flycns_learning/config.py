@@ -148,7 +148,9 @@ class TrainConfig:
     # a warm start sets each router to a constant p = comm.rate_up / rate_down (model.set_router_rates):
     # from a PERIODIC parent, with a diffused gate, the run starts as that PERIODIC policy
     router_bias_from_rates: bool = False
-    precision: str = "bf16"  # fp32 | bf16 (precision.py): network forward passes of rollouts, updates and DAgger
+    # auto | fp32 | bf16 (precision.py; auto: bf16 where the CPU has it natively): network forward
+    # passes of rollouts, updates and DAgger. The Trainer resolves auto before the first step.
+    precision: str = "auto"
     compile_update: bool = True  # torch.compile the PPO loss (fuses the bus step's element-wise work; ~40 s once)
     # learning curves: every eval_every iterations (0: never) the current policy is exported and
     # scored (official mode, noise on) on eval_resets validation resets of eval_seed, into progress.csv

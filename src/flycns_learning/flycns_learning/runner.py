@@ -23,6 +23,7 @@ from flycns_bridge.bus_spec import BITS_PER_PACKET, FULL_BITS_PER_DIRECTION, FUL
 from flycns_bridge.methods import method as method_spec
 from flycns_sim.progress import bar as progress_bar
 
+from . import precision
 from .bus import BusState, SampledGates
 from .checkpoint import load_checkpoint, save_checkpoint, truncate_progress
 from .config import PPOConfig, TrainConfig
@@ -114,7 +115,11 @@ def collect_rollout(env, ac: ActorCritic, obs: dict, bus: BusState | None, ep_st
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, env_factory=None, log=print):
-        self.cfg, self.log = cfg, log
+        self.cfg, self.log = dataclasses.replace(cfg, precision=precision.resolve(cfg.precision)), log
+        cfg = self.cfg
+        if cfg.precision == "bf16" and not precision.native_bf16():
+            log("precision bf16 on a CPU without native bf16 matrix units: oneDNN emulates it, far slower "
+                "than fp32 (precision.py)")
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
         self.policy = policy_for(cfg)
@@ -335,7 +340,8 @@ class Trainer:
         (self.out / "config.json").write_text(json.dumps(asdict(self.cfg), indent=1))
         # which code trained which part of a run that was stopped and resumed (the manifest's record)
         self.history.setdefault("segments", []).append(
-            dict(commit=source_commit(), from_iteration=self.iteration, started=time.strftime("%Y-%m-%dT%H:%M:%S")))
+            dict(commit=source_commit(), from_iteration=self.iteration, started=time.strftime("%Y-%m-%dT%H:%M:%S"),
+                 precision=self.cfg.precision))
         csv_path = self.out / "progress.csv"
         last_ck, t_start = time.time(), time.time()
         writer = None
