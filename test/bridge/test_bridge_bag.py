@@ -8,6 +8,7 @@ import struct
 
 import numpy as np
 import pytest
+from mcap.opcode import Opcode
 
 rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scripts/test)")
 from flycns_msgs.msg import BusPacket  # noqa: E402
@@ -15,7 +16,8 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 
 from flycns_bridge import codec  # noqa: E402
 from flycns_bridge import bag as bag_module  # noqa: E402
-from flycns_bridge.bag import BagError, BagWriter, message_definition, qos_yaml, read_messages, repair  # noqa: E402
+from flycns_bridge.bag import (BagError, BagWriter, message_definition, qos_yaml, read_messages,  # noqa: E402
+                               repair, scan_mcap)
 from flycns_bridge.bus_spec import Direction  # noqa: E402
 
 TYPE = "flycns_msgs/msg/BusPacket"
@@ -114,6 +116,12 @@ def _layout(folder: pathlib.Path):
 def _in(chunk, n: int = N) -> int:
     """Messages in a chunk: every message has its own log time (1 s + 20 ms per step)."""
     return sum(chunk.message_start_time <= 1_000_000_000 + s * 20_000_000 <= chunk.message_end_time for s in range(n))
+
+
+def _outside(chunk) -> list[int]:
+    """The steps of the messages not in a chunk."""
+    return [s for s in range(N)
+            if not chunk.message_start_time <= 1_000_000_000 + s * 20_000_000 <= chunk.message_end_time]
 
 
 def _cuts(folder: pathlib.Path) -> dict[str, tuple[int, int, int]]:
@@ -260,8 +268,7 @@ def test_a_chunk_that_fails_its_crc_is_skipped_and_the_chunks_after_it_are_kept(
     folder = tmp_path / "bag"
     bad, damaged = _damage_a_chunk(complete_bag, folder, torn)
     lost = _in(bad)
-    survivors = [s for s in range(N) if not bad.message_start_time <= 1_000_000_000 + s * 20_000_000
-                 <= bad.message_end_time]
+    survivors = _outside(bad)
     assert len(survivors) == N - lost and survivors[-1] == N - 1  # good chunks after the bad one
 
     contents = read_messages(folder)
@@ -365,3 +372,72 @@ def _first_record(data: bytes, pos: int, opcode: int) -> int:
     while data[pos] != opcode:
         pos += RECORD_HEAD + struct.unpack_from("<Q", data, pos + 1)[0]
     return pos
+
+
+# --- a chunk whose own record length is damaged ---------------------------------------------------
+
+@pytest.mark.parametrize("length", ["past the end of the file", "mid-chunk"])
+def test_a_chunk_whose_record_length_is_damaged_is_skipped_by_the_index_of_a_complete_file(
+        complete_bag, tmp_path, length):
+    chunks, _, _ = _layout(complete_bag)
+    bad = chunks[len(chunks) // 2]
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    wrong = len(data) if length == "past the end of the file" else bad.chunk_length // 2
+    struct.pack_into("<Q", data, bad.chunk_start_offset + 1, wrong)
+    mcap.write_bytes(bytes(data))
+
+    scan = scan_mcap(mcap)
+    assert scan.complete and scan.stopped is None and scan.torn_bytes == 0
+    assert [deserialize_message(m.data, BusPacket).step for m in scan.messages] == _outside(bad)
+    assert [(d.offset, d.length) for d in scan.damaged] == [(bad.chunk_start_offset, bad.chunk_length)]
+    assert f"damaged record length field (it says {wrong} bytes" in scan.damaged[0].why
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N - _in(bad) and report["torn_bytes"] == 0
+    assert report["kept_original"] == "bag_0.mcap.damaged" and "torn tail" not in report["why"]
+    assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == _outside(bad)
+
+
+def test_a_record_between_chunks_whose_length_runs_into_the_next_indexed_chunk_ends_the_scan_there(
+        complete_bag, tmp_path):
+    chunks, _, _ = _layout(complete_bag)
+    middle = len(chunks) // 2
+    mcap = tmp_path / "bag_0.mcap"
+    data = bytearray(next(complete_bag.glob("*.mcap")).read_bytes())
+    after = chunks[middle].chunk_start_offset + chunks[middle].chunk_length  # the chunk's message index
+    assert data[after] == Opcode.MESSAGE_INDEX
+    struct.pack_into("<Q", data, after + 1, len(data))
+    mcap.write_bytes(bytes(data))
+
+    scan = scan_mcap(mcap)
+    assert not scan.complete and scan.good_bytes == after and scan.damaged == []
+    assert scan.stopped == (f"the record at byte {after} does not parse (it runs into the indexed chunk at byte "
+                            f"{chunks[middle + 1].chunk_start_offset})")
+    assert len(scan.messages) == sum(_in(c) for c in chunks[:middle + 1])
+
+
+def test_a_torn_file_whose_damaged_chunk_length_lands_on_bytes_that_do_not_parse_is_torn_there(
+        complete_bag, tmp_path):
+    chunks, message, summary_start = _layout(complete_bag)
+    middle = len(chunks) // 2
+    bad = chunks[middle]
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes()[:summary_start + 10])  # no footer: no index to trust
+    landing = bad.chunk_start_offset + CHUNK_HEAD + message // 2  # in its first message's payload
+    struct.pack_into("<Q", data, bad.chunk_start_offset + 1, landing - bad.chunk_start_offset - RECORD_HEAD)
+    # A channel record too short for its ids: the mcap library raises on it.
+    data[landing:landing + RECORD_HEAD + 3] = struct.pack("<BQ", Opcode.CHANNEL, 3) + b"\xff" * 3
+    mcap.write_bytes(bytes(data))
+
+    contents = read_messages(folder)
+    assert f"; the record at byte {landing} does not parse (" in contents.truncated
+    assert [d.offset for d in contents.damaged] == [bad.chunk_start_offset]
+    assert len(contents.messages) == sum(_in(c) for c in chunks[:middle])
+    report = repair(folder)
+    assert report["repaired"] and report["good_bytes"] == landing and report["messages"] == len(contents.messages)
+    assert report["kept_original"] == "bag_0.mcap.truncated"
+

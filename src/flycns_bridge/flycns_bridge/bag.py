@@ -6,13 +6,16 @@ leaves a file whose whole records can still be read: `read_messages` reads them 
 truncated tail instead of failing, and `repair` (`scripts/record --repair BAG`) rewrites them
 into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails or whose
 fields do not parse (bytes changed on disk, not cut) is reported by its offset and skipped: the
-chunks after it are kept. A complete file whose index the MCAP reader cannot follow is read
-record by record, and reported, and `repair` rebuilds it.
+chunks after it are kept. In a complete file the summary's chunk index (under the summary's
+CRC) says where each chunk ends, so a chunk whose own length field is damaged is skipped the
+same way. A complete file whose index the MCAP reader cannot follow is read record by record,
+and reported, and `repair` rebuilds it.
 ROS-free: schemas come from the .msg files found on AMENT_PREFIX_PATH.
 """
 from __future__ import annotations
 
 import argparse
+import bisect
 import datetime
 import io
 import json
@@ -21,6 +24,7 @@ import pathlib
 import re
 import struct
 import sys
+import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import BinaryIO, Callable
@@ -29,7 +33,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Header, McapRecord, Message, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Header, McapRecord, Message, Schema
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -248,6 +252,8 @@ class BagContents:
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
 _CHUNK_FIXED = 8 + 8 + 8 + 4  # a chunk's message start/end times, uncompressed size and CRC
+_FOOTER = struct.Struct("<BQQQI")  # its record head, summary start, summary offset start, summary CRC
+_PARSE_ERRORS = (McapError, struct.error, UnicodeDecodeError)  # what the mcap library raises on bad fields
 REPAIR_RECORD = "flycns_bridge.repair"  # the MCAP metadata record a repaired file carries
 
 
@@ -311,53 +317,132 @@ def _schema_channel_or_message(opcode: int, body: ReadDataStream, length: int) -
 
 def scan_mcap(path: pathlib.Path) -> McapScan:
     """Read one .mcap file front to back as far as its records are whole (a killed writer leaves
-    no summary or footer, and a torn last record)."""
+    no summary or footer, and a torn last record). Where its summary can be trusted
+    (`_trusted_chunk_indexes`), its chunk indexes, not the chunks' own length fields (which no
+    CRC covers), say where each chunk ends."""
     buf = path.read_bytes()
     if not buf.startswith(_MAGIC):
         raise BagError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
     scan = McapScan(path, len(buf), good_bytes=len(_MAGIC))
+    index = {c.chunk_start_offset: c for c in _trusted_chunk_indexes(buf) or ()}
+    _walk(buf, scan, index)
+    return scan
+
+
+def _walk(buf: bytes, scan: McapScan, index: dict[int, ChunkIndex]) -> None:
+    """Read the records of `buf` into `scan` until its data end or the first record that is torn
+    or does not parse; `index`: the chunks a trusted summary lists, by offset."""
+    starts = sorted(index)
     pos = len(_MAGIC)
-    while (record := _record_at(buf, pos, len(buf))) is not None:
+    while True:
+        if pos in index:
+            scan.good_bytes = pos = _read_indexed_chunk(buf, pos, index[pos], scan)
+            continue
+        later = bisect.bisect_right(starts, pos)
+        limit = starts[later] if later < len(starts) else len(buf)  # no record may run into an indexed chunk
+        if (record := _record_at(buf, pos, limit)) is None:
+            break
         opcode, start, stop = record
         body = ReadDataStream(io.BytesIO(buf[start:stop]))
         if opcode == Opcode.DATA_END:
             scan.good_bytes = stop
             scan.complete = _summary_is_whole(buf, stop)
             scan.stopped = None if scan.complete else f"the summary after byte {stop} is torn"
-            return scan
-        if opcode == Opcode.HEADER:
-            scan.profile = Header.read(body).profile
-        elif opcode == Opcode.CHUNK:
-            for r in _chunk_records(scan, buf[start:stop], pos, stop):
-                scan.add(r)
-        elif (r := _schema_channel_or_message(opcode, body, stop - start)) is not None:
-            scan.add(r)  # schemas, channels and messages outside chunks
+            return
+        if opcode == Opcode.CHUNK:
+            _read_chunk(scan, buf[start:stop], pos, stop)
+        else:
+            try:
+                if opcode == Opcode.HEADER:
+                    scan.profile = Header.read(body).profile
+                elif (r := _schema_channel_or_message(opcode, body, stop - start)) is not None:
+                    scan.add(r)  # schemas, channels and messages outside chunks
+            except _PARSE_ERRORS as exc:
+                # Bytes changed on disk, or a damaged length that landed the scan mid-record: nothing
+                # after it can be told from garbage without an index, so the file is torn from here.
+                scan.stopped = f"the record at byte {pos} does not parse ({_describe(exc)})"
+                return
         # Message indexes, attachments and metadata: the repair rebuilds the indexes; our bags have no others.
         scan.good_bytes = pos = stop
-    if pos == len(buf):  # the kill fell between two records
+    if limit < len(buf):
+        scan.stopped = f"the record at byte {pos} does not parse (it runs into the indexed chunk at byte {limit})"
+    elif pos == len(buf):  # the kill fell between two records
         scan.stopped = f"the file ends after a whole record, at byte {pos}, with no summary or footer"
-        return scan
-    before = len(scan.messages)
-    _salvage_torn_chunk(buf, pos, scan)
-    scan.stopped = f"the record at byte {pos} is cut short by the end of the file at byte {len(buf)}"
-    if len(scan.messages) > before:
-        scan.stopped += f"; {len(scan.messages) - before} whole messages taken from that torn chunk"
-    return scan
+    else:
+        before = len(scan.messages)
+        _salvage_torn_chunk(buf, pos, scan)
+        scan.stopped = f"the record at byte {pos} is cut short by the end of the file at byte {len(buf)}"
+        if len(scan.messages) > before:
+            scan.stopped += f"; {len(scan.messages) - before} whole messages taken from that torn chunk"
 
 
-def _chunk_records(scan: McapScan, content: bytes, pos: int, stop: int) -> list[McapRecord]:
-    """The records of the whole chunk at `pos` (`content`: its bytes after the record's head);
-    none if it is damaged (its CRC fails, or a length or name in it does not parse: other bytes
-    in it than were written, not a cut), which `scan` notes. The record's own length is whole, so
-    the scan goes on after it: one bad chunk must not cost every good one behind it."""
+def _trusted_chunk_indexes(buf: bytes) -> list[ChunkIndex] | None:
+    """The chunk indexes of a file whose footer is whole (the closing magic, and a whole Footer
+    record before it) and whose summary can be trusted: the footer's summary CRC, unless the
+    writer left it 0, matches (it covers the summary and the footer up to the CRC), the summary's
+    records parse, and the chunks they list lie in order, apart, before the summary. None
+    otherwise: a torn file has no footer, and a summary that fails these places no chunk."""
+    footer = len(buf) - len(_MAGIC) - _FOOTER.size
+    if footer < len(_MAGIC) or not buf.endswith(_MAGIC):
+        return None
+    opcode, length, summary_start, _, crc = _FOOTER.unpack_from(buf, footer)
+    if (opcode, length) != (Opcode.FOOTER, _FOOTER.size - _RECORD_HEAD.size):
+        return None
+    if not len(_MAGIC) <= summary_start <= footer:  # 0: the file has no summary
+        return None
+    if crc and zlib.crc32(buf[summary_start:footer + _FOOTER.size - 4]) != crc:
+        return None
+    indexes, pos = [], summary_start
+    while pos < footer:
+        if (record := _record_at(buf, pos, footer)) is None:
+            return None
+        opcode, start, pos = record
+        if opcode == Opcode.CHUNK_INDEX:
+            try:
+                indexes.append(ChunkIndex.read(ReadDataStream(io.BytesIO(buf[start:pos]))))
+            except _PARSE_ERRORS:
+                return None
+    end = len(_MAGIC)
+    for entry in sorted(indexes, key=lambda c: c.chunk_start_offset):
+        if entry.chunk_start_offset < end or entry.chunk_length < _RECORD_HEAD.size:
+            return None
+        end = entry.chunk_start_offset + entry.chunk_length
+    return indexes if end <= summary_start else None
+
+
+def _read_indexed_chunk(buf: bytes, pos: int, entry: ChunkIndex, scan: McapScan) -> int:
+    """Read the chunk a trusted index puts at `pos` into `scan`; where it ends, as the index says."""
+    stop = pos + entry.chunk_length
+    opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+    if opcode == Opcode.CHUNK and _RECORD_HEAD.size + length == entry.chunk_length:
+        _read_chunk(scan, buf[pos + _RECORD_HEAD.size:stop], pos, stop)
+        return stop
+    if opcode != Opcode.CHUNK:
+        why = f"is no chunk record where its index puts one (its opcode is {opcode:#04x}): its record head is damaged"
+    else:
+        why = (f"has a damaged record length field (it says {length} bytes, "
+               f"its index {entry.chunk_length - _RECORD_HEAD.size})")
+    scan.damaged.append(DamagedChunk(scan.path.name, pos, entry.chunk_length, why,
+                                     *_chunk_times(buf[pos + _RECORD_HEAD.size:stop])))
+    return stop
+
+
+def _read_chunk(scan: McapScan, content: bytes, pos: int, stop: int) -> None:
+    """Add the records of the chunk record from `pos` to `stop` (`content`: its bytes after the
+    record's head) to `scan`, or note it damaged if its CRC fails or a length or name in it does
+    not parse (other bytes in it than were written, not a cut): the scan goes on after it, for
+    one bad chunk must not cost every good one behind it."""
     try:
-        return breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
+        records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
     except CRCValidationError as exc:
         why = f"fails its CRC ({exc})"
-    except (McapError, struct.error, UnicodeDecodeError) as exc:  # what the mcap library raises on bad fields
+    except _PARSE_ERRORS as exc:
         why = f"does not parse ({_describe(exc)})"
+    else:
+        for r in records:
+            scan.add(r)
+        return
     scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, why, *_chunk_times(content)))
-    return []
 
 
 def _chunk_times(content: bytes) -> tuple[int | None, int | None]:
@@ -386,7 +471,11 @@ def _salvage_torn_chunk(buf: bytes, pos: int, scan: McapScan) -> None:
     while (record := _record_at(buf, inner, len(buf))) is not None:
         opcode, start, stop = record
         body = ReadDataStream(io.BytesIO(buf[start:stop]))
-        if (r := _schema_channel_or_message(opcode, body, stop - start)) is None:
+        try:
+            r = _schema_channel_or_message(opcode, body, stop - start)
+        except _PARSE_ERRORS:  # the torn chunk was damaged as well: what follows is not the writer's
+            return
+        if r is None:
             return  # a chunk holds only schemas, channels and messages: anything else is not ours
         scan.add(r)
         scan.good_bytes = inner = stop
@@ -593,7 +682,8 @@ def main(argv: list[str] | None = None) -> int:
         last = datetime.datetime.fromtimestamp(report["last_good_log_time_ns"] / 1e9, datetime.timezone.utc)
         damaged = report["damaged_chunks"]
         lost = [f"{len(damaged)} damaged chunks (at byte {', '.join(str(d['offset']) for d in damaged)}; "
-                f"{sum(d['bytes'] for d in damaged)} bytes) whose CRC fails or that do not parse"] if damaged else []
+                f"{sum(d['bytes'] for d in damaged)} bytes) whose CRC fails, that do not parse or whose "
+                "record head is damaged"] if damaged else []
         if report["orphaned_messages"]:
             lost.append(f"{report['orphaned_messages']} messages on channels only those chunks defined")
         if report["torn_bytes"]:
