@@ -381,6 +381,33 @@ def test_a_packet_lost_away_from_a_damaged_chunk_is_still_a_mismatch(tmp_path):
     assert _steps(report) == [STEPS - 1] and not report["matches_bus_stats"]
 
 
+@pytest.mark.parametrize("torn", [False, True], ids=["complete file", "torn file"])
+def test_a_damaged_chunk_whose_header_claims_every_time_excuses_no_mismatch_away_from_it(tmp_path, torn):
+    # A step early in the run: a torn file's last step would be truncation.
+    _record(tmp_path / "bag", end="at the stop", lost={(1, 2)}, complete=True, chunk_size=1536)
+    chunk = _damage_a_chunk(tmp_path / "bag", "middle")
+    partly, _ = _lost_with(chunk)
+    path = tmp_path / "bag" / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<QQ", data, chunk.chunk_start_offset + 9, 0, 2**63)  # past its record head; no CRC covers it
+    # Torn: cut in the message index after the last chunk, so no summary vouches for the chunk's range.
+    path.write_bytes(bytes(data[:_last_chunk_end(path) + 5] if torn else data))
+    report = audit(tmp_path / "bag")
+    assert [d["offset"] for d in report["damaged_chunks"]] == [chunk.chunk_start_offset]
+    assert (report["truncated"] is not None) is torn
+    assert partly and 1 not in partly
+    assert _steps(report) == [1] and not report["matches_bus_stats"]  # the steps it did take are still excused
+    assert report["damaged_steps"] > 0
+
+
+def _last_chunk_end(path: pathlib.Path) -> int:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        last = max(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return last.chunk_start_offset + last.chunk_length
+
+
 def test_messages_orphaned_by_a_damaged_chunk_are_counted_in_the_report(tmp_path, capsys):
     _record(tmp_path / "bag", end="at the stop", complete=True, chunk_size=1024)
     _damage_a_chunk(tmp_path / "bag", "first")  # it holds every channel record

@@ -441,3 +441,28 @@ def test_a_torn_file_whose_damaged_chunk_length_lands_on_bytes_that_do_not_parse
     assert report["repaired"] and report["good_bytes"] == landing and report["messages"] == len(contents.messages)
     assert report["kept_original"] == "bag_0.mcap.truncated"
 
+
+@pytest.mark.parametrize("stated", [(0, 2**63), (2**63, 2**64 - 1)], ids=["every time", "after the run"])
+@pytest.mark.parametrize("torn", [True, False], ids=["torn file", "complete file"])
+def test_a_damaged_chunk_s_stated_time_range_is_bounded_by_its_index_or_its_whole_neighbours(
+        complete_bag, tmp_path, torn, stated):
+    chunks, _, _ = _layout(complete_bag)
+    folder = tmp_path / "bag"
+    bad, _ = _damage_a_chunk(complete_bag, folder, torn)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    struct.pack_into("<QQ", data, bad.chunk_start_offset + RECORD_HEAD, *stated)  # fields its CRC does not cover
+    mcap.write_bytes(bytes(data))
+    before, after = chunks[chunks.index(bad) - 1], chunks[chunks.index(bad) + 1]
+    if not torn:
+        expected = bad.message_start_time, bad.message_end_time
+    elif stated == (0, 2**63):  # clipped to the first message before it and the last after it
+        expected = before.message_start_time, after.message_end_time
+    else:  # wholly outside those bounds: the gap between the two
+        expected = before.message_end_time, after.message_start_time
+
+    (damaged,) = read_messages(folder).damaged
+    assert (damaged.start_ns, damaged.end_ns) == expected
+    repair(folder)
+    (noted,) = read_messages(folder).damaged  # the repair's note keeps that range
+    assert (noted.start_ns, noted.end_ns) == expected

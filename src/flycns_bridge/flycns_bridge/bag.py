@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import dataclasses
 import datetime
 import io
 import json
@@ -27,7 +28,7 @@ import sys
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import BinaryIO, Callable
+from typing import BinaryIO, Callable, NamedTuple
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -227,7 +228,8 @@ class DamagedChunk:
     offset: int  # of the chunk record in the file
     length: int  # bytes of the whole record
     why: str
-    # The log times of its first and last message, as its header says (None: unreadable there).
+    # The log times of its first and last message, as the file's trusted chunk index says, else as
+    # its header says within what its whole neighbours allow (_bounded_times); None: unknown.
     start_ns: int | None = None
     end_ns: int | None = None
 
@@ -257,6 +259,14 @@ _PARSE_ERRORS = (McapError, struct.error, UnicodeDecodeError)  # what the mcap l
 REPAIR_RECORD = "flycns_bridge.repair"  # the MCAP metadata record a repaired file carries
 
 
+class _WholeChunk(NamedTuple):
+    """A chunk that passed its CRC, and the log times of its first and last message."""
+
+    offset: int
+    first_ns: int
+    last_ns: int
+
+
 @dataclass
 class McapScan:
     """The readable part of one .mcap file, read record by record (no summary needed)."""
@@ -272,6 +282,7 @@ class McapScan:
     stopped: str | None = None  # why the file ends short of complete
     damaged: list[DamagedChunk] = field(default_factory=list)
     orphaned: int = 0  # messages after a damaged chunk on a channel only that chunk defined
+    whole_chunks: list[_WholeChunk] = field(default_factory=list)  # those holding messages, in file order
 
     @property
     def torn_bytes(self) -> int:
@@ -319,13 +330,17 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
     """Read one .mcap file front to back as far as its records are whole (a killed writer leaves
     no summary or footer, and a torn last record). Where its summary can be trusted
     (`_trusted_chunk_indexes`), its chunk indexes, not the chunks' own length fields (which no
-    CRC covers), say where each chunk ends."""
+    CRC covers), say where each chunk ends and what time range a damaged one held."""
     buf = path.read_bytes()
     if not buf.startswith(_MAGIC):
         raise BagError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
     scan = McapScan(path, len(buf), good_bytes=len(_MAGIC))
     index = {c.chunk_start_offset: c for c in _trusted_chunk_indexes(buf) or ()}
     _walk(buf, scan, index)
+    for i, chunk in enumerate(scan.damaged):
+        if chunk.offset not in index:
+            start, end = _bounded_times(scan, chunk)
+            scan.damaged[i] = dataclasses.replace(chunk, start_ns=start, end_ns=end)
     return scan
 
 
@@ -413,25 +428,27 @@ def _trusted_chunk_indexes(buf: bytes) -> list[ChunkIndex] | None:
 def _read_indexed_chunk(buf: bytes, pos: int, entry: ChunkIndex, scan: McapScan) -> int:
     """Read the chunk a trusted index puts at `pos` into `scan`; where it ends, as the index says."""
     stop = pos + entry.chunk_length
+    times = entry.message_start_time, entry.message_end_time
     opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
     if opcode == Opcode.CHUNK and _RECORD_HEAD.size + length == entry.chunk_length:
-        _read_chunk(scan, buf[pos + _RECORD_HEAD.size:stop], pos, stop)
+        _read_chunk(scan, buf[pos + _RECORD_HEAD.size:stop], pos, stop, times)
         return stop
     if opcode != Opcode.CHUNK:
         why = f"is no chunk record where its index puts one (its opcode is {opcode:#04x}): its record head is damaged"
     else:
         why = (f"has a damaged record length field (it says {length} bytes, "
                f"its index {entry.chunk_length - _RECORD_HEAD.size})")
-    scan.damaged.append(DamagedChunk(scan.path.name, pos, entry.chunk_length, why,
-                                     *_chunk_times(buf[pos + _RECORD_HEAD.size:stop])))
+    scan.damaged.append(DamagedChunk(scan.path.name, pos, entry.chunk_length, why, *times))
     return stop
 
 
-def _read_chunk(scan: McapScan, content: bytes, pos: int, stop: int) -> None:
+def _read_chunk(scan: McapScan, content: bytes, pos: int, stop: int,
+                times: tuple[int, int] | None = None) -> None:
     """Add the records of the chunk record from `pos` to `stop` (`content`: its bytes after the
     record's head) to `scan`, or note it damaged if its CRC fails or a length or name in it does
     not parse (other bytes in it than were written, not a cut): the scan goes on after it, for
-    one bad chunk must not cost every good one behind it."""
+    one bad chunk must not cost every good one behind it. `times`: its range as a trusted index
+    says, else its header's (bounded later, by `_bounded_times`)."""
     try:
         records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
     except CRCValidationError as exc:
@@ -439,19 +456,42 @@ def _read_chunk(scan: McapScan, content: bytes, pos: int, stop: int) -> None:
     except _PARSE_ERRORS as exc:
         why = f"does not parse ({_describe(exc)})"
     else:
+        if logged := [r.log_time for r in records if isinstance(r, Message)]:
+            scan.whole_chunks.append(_WholeChunk(pos, min(logged), max(logged)))
         for r in records:
             scan.add(r)
         return
-    scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, why, *_chunk_times(content)))
+    scan.damaged.append(DamagedChunk(scan.path.name, pos, stop - pos, why, *(times or _chunk_times(content))))
 
 
 def _chunk_times(content: bytes) -> tuple[int | None, int | None]:
-    """The log-time range a chunk's header states (its first two fields, which its CRC does not
-    cover: a range that runs backwards is as unknown as a missing one)."""
-    if len(content) < 16:
-        return None, None
-    start, end = struct.unpack_from("<QQ", content)
-    return (start, end) if start <= end else (None, None)
+    """The log-time range a chunk's header states (its first two fields, which its CRC does not cover)."""
+    return struct.unpack_from("<QQ", content) if len(content) >= 16 else (None, None)
+
+
+def _bounded_times(scan: McapScan, chunk: DamagedChunk) -> tuple[int | None, int | None]:
+    """The time range (start_ns, end_ns) to trust of a damaged chunk that no trusted index covers.
+
+    The audit excuses what was lost between these times, and the range the chunk's header
+    states is in bytes its CRC does not cover: a damaged header could excuse a whole run. So the
+    whole chunks beside it in file order (the nearest before and after it that passed their CRC
+    and hold messages) bound it: the range starts no earlier than the first message of the one
+    before it and ends no later than the last message of the one after it (where there is
+    one). A stated range that is unreadable, runs backwards, or lies wholly outside those
+    bounds is replaced by the gap between the two (the last message before it to the first
+    after it), if both exist and that gap does not run backwards; else the range is unknown
+    (None)."""
+    before = next((c for c in reversed(scan.whole_chunks) if c.offset < chunk.offset), None)
+    after = next((c for c in scan.whole_chunks if c.offset > chunk.offset), None)
+    start, end = chunk.start_ns, chunk.end_ns
+    if start is not None and end is not None and start <= end:
+        start = max(start, before.first_ns) if before else start
+        end = min(end, after.last_ns) if after else end
+        if start <= end:
+            return start, end
+    if before and after and before.last_ns <= after.first_ns:
+        return before.last_ns, after.first_ns
+    return None, None
 
 
 def _describe(exc: BaseException) -> str:
