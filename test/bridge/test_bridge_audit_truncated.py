@@ -162,40 +162,56 @@ def _steps(report: dict) -> list[int]:
 
 
 def _episodes(folder: pathlib.Path, extra: dict[tuple[int, int], list[tuple[int, int, int]]],
-              late: bool = False, lost_start: int | None = None) -> None:
-    """A keyless lockstep recording of episodes 0 and 1 of 3 steps each, to the STOP: each
+              late: bool = False, lost_start: int | None = None, *, key: bytes | None = None,
+              opening: list[tuple[int, int, int]] = (), forged_slot_ahead: int | None = None) -> None:
+    """A lockstep recording of episodes 0 and 1 of 3 steps each, to the STOP: each
     begins with its EPISODE_START (but for episode 0 if the recording joined `late`, and for
     episode `lost_start`, whose slot the recording lost), then per
     step the sim's sense ack, the four limbs' packets, the `extra` packets of (episode, step) as
-    (limb, episode, step) they name, each refused by the bus, and the bus's stats."""
+    (limb, episode, step) they name, each refused by the bus, and the bus's stats. `key`: every
+    message signed. `opening`: packets (limb, episode, step) sent right after episode 1's
+    EPISODE_START, before its first step, each refused by the bus. `forged_slot_ahead`: just
+    before episode 1's EPISODE_START, a slot the nodes refuse (with `key`, a wrong MAC; without,
+    cut to 20 bytes), stamped, and logged, that many steps ahead."""
     bag = BagWriter(folder)
     for limb in range(NUM_LIMBS):
         bag.add_topic(f"/limb_{limb}/ascending", "flycns_msgs/msg/BusPacket", qos_yaml(True, 64))
     for topic, type_name in ((STATS_TOPIC, "BusStats"), (ACK_TOPIC, "SlotAck"), (SLOT_TOPIC, "BusSlot")):
         bag.add_topic(topic, f"flycns_msgs/msg/{type_name}", qos_yaml(True, 64))
-    t, total_rejected = 0, 0  # t: the step's 10 ms of wall clock (_at)
+    t, total_rejected, billed = 0, 0, 0  # t: the step's 10 ms of wall clock (_at); billed: refusals before step 0
     for episode in (0, 1):
+        if episode and forged_slot_ahead is not None:
+            forged = BusSlot(bus_id=BUS, episode=7, phase=BusSlot.PHASE_EPISODE_START)
+            forged.mac = np.full(8, 0xAA, np.uint8)
+            raw = _control(forged, None, _at(t + forged_slot_ahead))
+            bag.write(SLOT_TOPIC, raw if key is not None else raw[:20], _at(t + forged_slot_ahead))
         if (episode or not late) and episode != lost_start:
             start = BusSlot(bus_id=BUS, episode=episode, phase=BusSlot.PHASE_EPISODE_START)
-            bag.write(SLOT_TOPIC, _control(start, None, _at(t)), _at(t))
+            bag.write(SLOT_TOPIC, _control(start, key, _at(t)), _at(t))
+        if episode:
+            for n, (limb, e, s) in enumerate(opening):
+                bag.write(f"/limb_{limb}/ascending", _packet(s, limb, key, stamp_ns=_at(t, 5 + n), episode=e),
+                          _at(t, 5 + n))
+            billed = len(opening)
         for step in range(3):
             t += 1
-            raws = [_packet(step, limb, None, stamp_ns=_at(t, 1 + limb), episode=episode) for limb in range(NUM_LIMBS)]
-            more = [(f"/limb_{limb}/ascending", _packet(s, limb, None, stamp_ns=_at(t, 5 + n), episode=e))
+            raws = [_packet(step, limb, key, stamp_ns=_at(t, 1 + limb), episode=episode) for limb in range(NUM_LIMBS)]
+            more = [(f"/limb_{limb}/ascending", _packet(s, limb, key, stamp_ns=_at(t, 5 + n), episode=e))
                     for n, (limb, e, s) in enumerate(extra.get((episode, step), []))]
-            total_rejected += len(more)
+            total_rejected += len(more) + billed
             stats = BusStats(episode=episode, step=step, ascending_bits=NUM_LIMBS * BITS_PER_PACKET,
                              ascending_packets=NUM_LIMBS, ascending_wire_bytes=sum(map(len, raws)),
-                             ascending_sent_mask_limbs=[1] * NUM_LIMBS, rejected_packets=len(more),
-                             total_rejected=total_rejected)
+                             ascending_sent_mask_limbs=[1] * NUM_LIMBS, rejected_packets=len(more) + billed,
+                             total_rejected=total_rejected, authenticated=key is not None)
+            billed = 0
             sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=episode, step=step)
-            for topic, raw in ([(ACK_TOPIC, _control(sensed, None, _at(t)))]
+            for topic, raw in ([(ACK_TOPIC, _control(sensed, key, _at(t)))]
                                + [(f"/limb_{limb}/ascending", raw) for limb, raw in enumerate(raws)]
-                               + more + [(STATS_TOPIC, _control(stats, None, _at(t, 8)))]):
+                               + more + [(STATS_TOPIC, _control(stats, key, _at(t, 8)))]):
                 bag.write(topic, raw, _sent_ns(raw))
         t += 1
     stop = BusSlot(bus_id=BUS, episode=1, step=3, phase=BusSlot.PHASE_STOP)
-    bag.write(SLOT_TOPIC, _control(stop, None, _at(t)), _at(t))
+    bag.write(SLOT_TOPIC, _control(stop, key, _at(t)), _at(t))
     bag.close()
 
 
@@ -489,6 +505,16 @@ def test_a_forged_stats_stamped_ahead_holds_back_none_of_the_bus_s_own(tmp_path)
     report = audit(tmp_path / "bag", KEY)
     assert report["forged_stats"] == 1 and report["rejected"] == 0 and report["matches_bus_stats"], \
         report["mismatches"]
+
+
+@pytest.mark.parametrize("key", [KEY, None], ids=["MAC fails", "malformed"])
+def test_a_forged_slot_stamped_ahead_holds_back_none_of_the_genuine_slots_behind_it(tmp_path, key):
+    # Episode 0's step 3 (one past its end) reaches the bus just after episode 1's EPISODE_START:
+    # refused as wrong_episode, which the audit sees only if it replays that slot before it.
+    _episodes(tmp_path / "bag", {}, key=key, opening=[(2, 0, 3)], forged_slot_ahead=3)
+    report = audit(tmp_path / "bag", key)
+    assert report["forged_slots"] == 1 and not report["ended_before_stop"]
+    assert report["reject_reasons"] == {"wrong_episode": 1} and report["matches_bus_stats"], report["mismatches"]
 
 
 def test_malformed_bus_stats_are_counted_not_a_crash(tmp_path):

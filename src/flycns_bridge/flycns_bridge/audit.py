@@ -33,6 +33,7 @@ from bisect import bisect_left, bisect_right
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import cached_property
+from operator import itemgetter
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -61,7 +62,7 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
     contents = read_messages(bag)
     coverage = read_coverage(contents.messages, key, torn=contents.truncated is not None, damaged=contents.damaged)
     count = Recount(key, coverage)
-    for i, m in enumerate(replay_order(contents.messages)):
+    for i, m in enumerate(replay_order(contents.messages, key)):
         count.add(i, m)
     steps = sorted(set(count.reported) | set(count.meter.open))
     mismatches, cut = classify(steps, count)
@@ -188,21 +189,34 @@ def read_coverage(messages: list[BagMessage], key: bytes | None, torn: bool = Fa
     return cov
 
 
-def replay_order(messages: list[BagMessage]) -> list[BagMessage]:
+def replay_order(messages: list[BagMessage], key: bytes | None) -> list[BagMessage]:
     """The messages the recount reads (packets, slots, acks, stats) in the order the bus most likely
     got them: each topic's as they reached the recorder (one writer, reliable: as they were
     sent), the topics merged by their senders' stamps. The recorder's own order across topics is
     not the bus's: one that lags, as one joining a running graph does while it starts, drains
     each topic's queue in turn (stats of later steps then come before packets of earlier ones).
     The stamps are on one clock on one host; across hosts, theirs must agree to well under a
-    control step."""
-    by_topic: dict[str, list[BagMessage]] = {}
+    control step.
+
+    A slot or /bus/stats message the nodes refuse under `key` (_genuine) is evidence of nothing,
+    its stamp included: left in its topic's queue, one stamped ahead would hold back the genuine
+    ones behind it past packets of their steps. These are replayed apart, in the order they were
+    logged, and counted as before. Refused packets stay on their topics: the bus billed each to
+    the step open when it came in, and rejections_in_span counts them in that order."""
+    from flycns_msgs.msg import BusSlot, BusStats
+
+    checked = {topic: wire.codec(BusSlot) for topic in SLOT_TOPICS} | {STATS_TOPIC: wire.codec(BusStats)}
+    by_topic: dict[str, list[tuple[int, BagMessage]]] = {}
+    refused: list[tuple[int, BagMessage]] = []
     for m in messages:
-        if m.topic in PACKET_CHANNELS or m.topic in SLOT_TOPICS or m.topic in (ACK_TOPIC, STATS_TOPIC):
-            by_topic.setdefault(m.topic, []).append(m)
-    # heapq.merge takes the earliest of the topics' next messages, so a message out of stamp
-    # order on its topic (held by a faulty link, or forged) moves no other.
-    return list(heapq.merge(*by_topic.values(), key=_sent_ns))
+        if (codec := checked.get(m.topic)) is not None and _genuine(codec, m.data, key) is None:
+            refused.append((m.log_time_ns, m))
+        elif m.topic in PACKET_CHANNELS or m.topic in checked or m.topic == ACK_TOPIC:
+            by_topic.setdefault(m.topic, []).append((_sent_ns(m), m))
+    refused.sort(key=itemgetter(0))
+    # heapq.merge takes the earliest of the streams' next messages, so a message out of stamp
+    # order on its topic (held by a faulty link, or a forged packet) moves no other topic's.
+    return [m for _, m in heapq.merge(*by_topic.values(), refused, key=itemgetter(0))]
 
 
 def _sent_ns(m: BagMessage) -> int:
