@@ -35,7 +35,8 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
             earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
-            forged_stats: set[int] = frozenset(), forged_ahead: bool = False, malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
+            forged_stats: set[int] = frozenset(), forged_acks: set[int] = frozenset(), forged_ahead: bool = False,
+            malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
             lagging: bool = False,
             recorder_ack: bool = False, complete: bool = False, chunk_size: int = CHUNK_SIZE) -> None:
     """A lockstep recording of one episode of STEPS steps (EPISODE_START; per step the sim's sense
@@ -53,7 +54,9 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
     packet's MAC is wrong, and the bus (with the key) refused it. `forged_stats` steps: after the
     bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC (stamped,
-    and logged, 5 steps ahead with `forged_ahead`);
+    and logged, 5 steps ahead with `forged_ahead`); `forged_acks` steps: after the sim's sense ack,
+    a second one, of the step 5 steps ahead, with a wrong MAC (stamped and logged as that of
+    `forged_stats`);
     `malformed_stats` steps: the bus's stats cut to 20 bytes; `stats_before_mac`: every stats
     message as an older version wrote it, without the trailing mac (CDR padding added). `lagging`: the recorder, busy
     starting, held the first LAG steps' messages in its topics' queues, then wrote each topic's
@@ -110,6 +113,10 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
             writes.append((STATS_TOPIC, _control(forged, None, _at(step + 5 if forged_ahead else step, 9))))
         sensed = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step)
         sent = [(ACK_TOPIC, _control(sensed, key, _at(step)))] + writes
+        if step in forged_acks:
+            forged = SlotAck(bus_id=BUS, role=SlotAck.ROLE_SIM, phase=BusSlot.PHASE_SENSE, episode=0, step=step + 5)
+            forged.mac = np.full(8, 0xAA, np.uint8)
+            sent.insert(1, (ACK_TOPIC, _control(forged, None, _at(step + 5 if forged_ahead else step))))
         if lagging and step < first + LAG:
             held += sent
             if step == first + LAG - 1:  # the recorder spins at last: one topic's queue, then the next
@@ -515,6 +522,12 @@ def test_a_forged_slot_stamped_ahead_holds_back_none_of_the_genuine_slots_behind
     report = audit(tmp_path / "bag", key)
     assert report["forged_slots"] == 1 and not report["ended_before_stop"]
     assert report["reject_reasons"] == {"wrong_episode": 1} and report["matches_bus_stats"], report["mismatches"]
+
+
+def test_a_forged_sim_report_stamped_ahead_holds_back_none_of_the_sim_s_own(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", key=KEY, forged_acks={2}, forged_ahead=True, complete=True)
+    report = audit(tmp_path / "bag", KEY)
+    assert report["rejected"] == 0 and report["matches_bus_stats"], (report["reject_reasons"], report["mismatches"])
 
 
 def test_malformed_bus_stats_are_counted_not_a_crash(tmp_path):

@@ -198,20 +198,21 @@ def replay_order(messages: list[BagMessage], key: bytes | None) -> list[BagMessa
     The stamps are on one clock on one host; across hosts, theirs must agree to well under a
     control step.
 
-    A slot or /bus/stats message the nodes refuse under `key` (_genuine) is evidence of nothing,
-    its stamp included: left in its topic's queue, one stamped ahead would hold back the genuine
-    ones behind it past packets of their steps. These are replayed apart, in the order they were
-    logged, and counted as before. Refused packets stay on their topics: the bus billed each to
-    the step open when it came in, and rejections_in_span counts them in that order."""
-    from flycns_msgs.msg import BusSlot, BusStats
+    A slot, ack or /bus/stats message the nodes refuse under `key` (_genuine) is evidence of
+    nothing, its stamp included: left in its topic's queue, one stamped ahead would hold back the
+    genuine ones behind it past packets of their steps. These are replayed apart, in the order
+    they were logged, and counted as before. Refused packets stay on their topics: the bus billed
+    each to the step open when it came in, and rejections_in_span counts them in that order."""
+    from flycns_msgs.msg import BusSlot, BusStats, SlotAck
 
-    checked = {topic: wire.codec(BusSlot) for topic in SLOT_TOPICS} | {STATS_TOPIC: wire.codec(BusStats)}
+    checked = ({topic: wire.codec(BusSlot) for topic in SLOT_TOPICS}
+               | {ACK_TOPIC: wire.codec(SlotAck), STATS_TOPIC: wire.codec(BusStats)})
     by_topic: dict[str, list[tuple[int, BagMessage]]] = {}
     refused: list[tuple[int, BagMessage]] = []
     for m in messages:
         if (codec := checked.get(m.topic)) is not None and _genuine(codec, m.data, key) is None:
             refused.append((m.log_time_ns, m))
-        elif m.topic in PACKET_CHANNELS or m.topic in checked or m.topic == ACK_TOPIC:
+        elif m.topic in PACKET_CHANNELS or m.topic in checked:
             by_topic.setdefault(m.topic, []).append((_sent_ns(m), m))
     refused.sort(key=itemgetter(0))
     # heapq.merge takes the earliest of the streams' next messages, so a message out of stamp
