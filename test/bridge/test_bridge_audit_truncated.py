@@ -33,7 +33,7 @@ def _no_key_in_the_environment(monkeypatch):
 
 def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: str = "after the stats",
             lost: set[tuple[int, int]] = frozenset(), refused: dict[int, bool] = {}, malformed: set[int] = frozenset(),
-            earlier_rejections: int = 0,
+            lost_refused: set[int] = frozenset(), earlier_rejections: int = 0,
             key: bytes | None = None, forged_mac: set[tuple[int, int]] = frozenset(),
             forged_stats: set[int] = frozenset(), forged_acks: set[int] = frozenset(), forged_ahead: bool = False,
             malformed_stats: set[int] = frozenset(), stats_before_mac: bool = False,
@@ -49,8 +49,9 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
     STOP), "before the stats" (two of its packets in, no stats), "before the last packet" (its
     stats came in before limb 3's packet did). `lost` (step, limb): packets missing from the
     recording itself. `refused` step -> whether the bus counted it: a packet on limb 0's topic
-    naming limb 1, refused by any reader. `malformed` steps: 30 bytes of a packet on limb 0's
-    topic, which the bus counted as refused. `earlier_rejections`: the bus's total before the
+    naming limb 1, refused by any reader (logged 6 ms into its step); `lost_refused` steps: that
+    refused packet is missing from the recording itself. `malformed` steps: 30 bytes of a packet
+    on limb 0's topic, which the bus counted as refused. `earlier_rejections`: the bus's total before the
     recording began. `key`: packets, slots and acks signed; `forged_mac` (step, limb): that
     packet's MAC is wrong, and the bus (with the key) refused it. `forged_stats` steps: after the
     bus's stats, a second /bus/stats of that step claiming no packet, with a wrong MAC (stamped,
@@ -89,7 +90,7 @@ def _record(folder: pathlib.Path, *, start: str = "at the episode start", end: s
                          ascending_sent_mask_limbs=[int(i in counted) for i in range(NUM_LIMBS)],
                          rejected_packets=rejected, total_rejected=total_rejected, authenticated=key is not None)
         writes = [(f"/limb_{limb}/ascending", raw) for limb, raw in enumerate(raws) if (step, limb) not in lost]
-        if step in refused:
+        if step in refused and step not in lost_refused:
             writes.append(("/limb_0/ascending", _packet(step, 1, key, stamp_ns=_at(step, 6))))
         if step in malformed:
             writes.append(("/limb_0/ascending", _packet(step, 0, key, stamp_ns=_at(step, 6))[:30]))
@@ -222,9 +223,10 @@ def _episodes(folder: pathlib.Path, extra: dict[tuple[int, int], list[tuple[int,
     bag.close()
 
 
-def _damage_a_chunk(folder: pathlib.Path, which: str):
+def _damage_a_chunk(folder: pathlib.Path, which: str, range_unreadable: bool = False):
     """Flip a byte mid-payload in the "first" or a "middle" chunk of a complete bag (its CRC
-    fails); that chunk's index."""
+    fails), and with `range_unreadable` its header's first log time past its last; that chunk's
+    index (the summary's, which still has its range)."""
     from mcap.reader import make_reader
 
     path = next(folder.glob("*.mcap"))
@@ -233,6 +235,8 @@ def _damage_a_chunk(folder: pathlib.Path, which: str):
     chunk = chunks[0 if which == "first" else len(chunks) // 2]
     data = bytearray(path.read_bytes())
     data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    if range_unreadable:  # after the record's opcode and length
+        data[chunk.chunk_start_offset + 9:chunk.chunk_start_offset + 17] = struct.pack("<Q", 2 ** 64 - 1)
     path.write_bytes(bytes(data))
     return chunk
 
@@ -441,6 +445,27 @@ def test_messages_orphaned_by_a_damaged_chunk_are_counted_in_the_report(tmp_path
         in capsys.readouterr().err
 
 
+def _refusals_lost_with(chunk) -> set[int]:
+    """The steps whose refused packet (_record's `refused`) `chunk` held."""
+    return {step for step in range(STEPS) if chunk.message_start_time <= _at(step, 6) <= chunk.message_end_time}
+
+
+def _refusals_and_a_damaged_chunk(folder: pathlib.Path, counted=lambda lost: set(range(STEPS)),
+                                  range_unreadable: bool = False) -> set[int]:
+    """A recording to the STOP with a refused packet in every step, of which a damaged middle
+    chunk holds those of the steps returned (`lost`); the bus counted the refusals of the steps
+    `counted(lost)`. Which steps it counted moves no byte, so a first recording finds the chunk."""
+    probe = folder.with_name(folder.name + "_probe")
+    _record(probe, end="at the stop", refused=dict.fromkeys(range(STEPS), True), complete=True, chunk_size=1536)
+    lost = _refusals_lost_with(_damage_a_chunk(probe, "middle"))
+    assert lost and len(lost) < STEPS  # else these tests test nothing
+    bus_counted = counted(lost)
+    _record(folder, end="at the stop", refused={s: s in bus_counted for s in range(STEPS)}, complete=True,
+            chunk_size=1536)
+    assert _refusals_lost_with(_damage_a_chunk(folder, "middle", range_unreadable)) == lost
+    return lost
+
+
 # --- rejections over the recorded span -----------------------------------------------------------
 
 def test_rejections_compare_over_the_span_a_late_recording_holds(tmp_path):
@@ -467,6 +492,43 @@ def test_a_malformed_packet_counts_as_one_rejection_as_the_bus_counts_it(tmp_pat
     assert report["rejected"] == 1 and report["reject_reasons"] == {"malformed": 1}
     assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (1, 1)
     assert report["matches_bus_stats"]
+
+
+def test_refusals_a_damaged_chunk_in_the_span_held_leave_the_bag_short_of_the_bus_and_still_matching(
+        tmp_path, capsys):
+    lost = _refusals_and_a_damaged_chunk(tmp_path / "bag")
+    report = audit(tmp_path / "bag")
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (STEPS - len(lost), STEPS)
+    assert report["rejections_lost_to_damage"] == len(lost) and report["matches_bus_stats"], report["mismatches"]
+    assert main([str(tmp_path / "bag")]) == 0
+    assert f"{len(lost)} of the {STEPS} rejections /bus/stats reports over the span the bag holds are not in it" \
+        in capsys.readouterr().err
+
+
+def test_a_damaged_chunk_in_the_span_excuses_no_refusal_beyond_the_bus_s_count(tmp_path):
+    # The bus counted neither the refusals the chunk holds nor one of the others: the bag holds one more.
+    _refusals_and_a_damaged_chunk(tmp_path / "bag",
+                                  lambda lost: set(range(STEPS)) - lost - {min(set(range(STEPS)) - lost)})
+    report = audit(tmp_path / "bag")
+    assert report["rejected_in_stats_span"] == report["stats_rejected_in_span"] + 1
+    assert report["rejections_lost_to_damage"] == 0 and report["mismatches"] == [] and not report["matches_bus_stats"]
+
+
+def test_a_damaged_chunk_of_unknown_range_may_have_held_the_refusals_the_bag_lacks(tmp_path):
+    lost = _refusals_and_a_damaged_chunk(tmp_path / "bag", range_unreadable=True)
+    report = audit(tmp_path / "bag")
+    assert report["damaged_chunks"][0]["start_ns"] is None
+    # (What its steps lost is a mismatch: a chunk of unknown range explains no step's loss.)
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"], report["rejections_lost_to_damage"]) \
+        == (STEPS - len(lost), STEPS, len(lost))
+
+
+def test_refusals_missing_from_a_bag_with_no_damaged_chunk_are_a_mismatch(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", refused={2: True, 6: True}, lost_refused={6}, complete=True)
+    report = audit(tmp_path / "bag")
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (1, 2)
+    assert report["rejections_lost_to_damage"] == 0 and report["mismatches"] == [] and not report["matches_bus_stats"]
+    assert main([str(tmp_path / "bag")]) == 1
 
 
 def test_a_whole_recording_compares_every_rejection_from_its_first_step(tmp_path):

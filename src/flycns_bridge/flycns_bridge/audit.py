@@ -18,7 +18,8 @@ repaired or not: it is read as it is, never changed) holds no STOP. The steps su
 without their /bus/stats or some of their packets count as truncated (at the start or at the
 end), not as mismatches, and are left out of the per-step figures; rejections are compared over
 the span of /bus/stats the bag holds. So do the steps that lost messages to a damaged chunk
-(bytes changed on disk), as damaged steps.
+(bytes changed on disk), as damaged steps; and where one may have held messages of that span,
+the bag's refused packets may fall short of the bus's rejections (never exceed them).
 """
 from __future__ import annotations
 
@@ -99,10 +100,11 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
         "forged_stats": count.refused_stats,
         "stats_before_mac": count.stats_before_mac,
         "stats_total_rejected": int(last.total_rejected) if last is not None else None,
-        "rejected_in_stats_span": span[0] if span else None,
-        "stats_rejected_in_span": span[1] if span else None,
+        "rejected_in_stats_span": span.bag if span else None,
+        "stats_rejected_in_span": span.bus if span else None,
+        "rejections_lost_to_damage": span.lost_to_damage if span else None,
         # With no genuine /bus/stats there is nothing to match: a wrong key refuses every packet too.
-        "matches_bus_stats": bool(count.reported) and not mismatches and (span is None or span[0] == span[1]),
+        "matches_bus_stats": bool(count.reported) and not mismatches and (span is None or span.matches),
         "mismatches": mismatches[:20],
     }
     return report
@@ -154,6 +156,7 @@ class Coverage:
     ended_early: bool = True  # no STOP (or a torn file): the recording may end before the run did
     refused: int = 0  # slots that are not one BusSlot or whose MAC fails: evidence of nothing
     damaged: list[tuple[int, int]] = field(default_factory=list)  # log-time ranges of the damaged chunks
+    damaged_anywhere: bool = False  # a damaged chunk's range is unknown: it may have held messages of any time
 
     def damaged_between(self, after_ns: float, before_ns: float) -> bool:
         """Whether a damaged chunk held messages logged between these two times."""
@@ -172,7 +175,8 @@ def read_coverage(messages: list[BagMessage], key: bytes | None, torn: bool = Fa
     from flycns_msgs.msg import BusSlot
 
     slots = wire.codec(BusSlot)
-    cov = Coverage(damaged=[(d.start_ns, d.end_ns) for d in damaged if d.start_ns is not None])
+    cov = Coverage(damaged=[(d.start_ns, d.end_ns) for d in damaged if d.start_ns is not None],
+                   damaged_anywhere=any(d.start_ns is None for d in damaged))
     for m in messages:
         if m.topic not in SLOT_TOPICS:
             continue
@@ -284,7 +288,7 @@ class Recount:
         self.stats_before_mac = 0  # of those, ones of the length BusStats had before it carried a MAC
         self.meter = BusMeter(self.packets, key)
         self.reported: dict[Key, BusStats] = {}
-        self.stats_at: list[tuple[int, BusStats]] = []  # (index in the replay, stats) in order
+        self.stats_at: list[tuple[int, BagMessage, BusStats]] = []  # (index in the replay, message, stats) in order
         self.rejected_at: list[int] = []  # index in the replay of each refused packet
         self.per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
         self.episode: int | None = None  # the bus's episode (None: not yet known, see _follow)
@@ -367,7 +371,7 @@ class Recount:
         key = (int(stats.episode), int(stats.step))
         self._follow(key[0])
         self.reported[key] = stats
-        self.stats_at.append((i, stats))
+        self.stats_at.append((i, m, stats))
         self._logged.setdefault(STATS_TOPIC, []).append((key, m.log_time_ns))
         if not self.coverage.realtime:
             self.current[key[0]] = key[1] + 1
@@ -455,19 +459,44 @@ def _explained(key: Key, mine: StepStats, theirs: BusStats | None, count: Recoun
     return why
 
 
-def rejections_in_span(count: Recount) -> tuple[int, int] | None:
-    """(refused packets the bag holds, rejections the bus reported) over the span of /bus/stats
-    the bag holds; None without any. The bus bills each refusal to a step it has not yet closed,
-    so the ones its stats report are those it received up to its last recorded stats and, of a
-    recording that began late, after its first (whose total counts refusals the recording never
-    saw: the bus's totals run from its start). The recorder hears each in about that order."""
+@dataclass(frozen=True)
+class RejectionSpan:
+    """The refused packets the bag holds and the rejections the bus reported, over the span of
+    /bus/stats the bag holds, and whether a damaged chunk may have held messages of that span."""
+
+    bag: int
+    bus: int
+    damaged: bool
+
+    @property
+    def lost_to_damage(self) -> int:
+        """How many of the bus's rejections the bag lacks where a damaged chunk may have held them
+        (else 0): it may have held any number of refused packets, but nothing explains one more
+        in the bag than the bus counted."""
+        return max(self.bus - self.bag, 0) if self.damaged else 0
+
+    @property
+    def matches(self) -> bool:
+        return self.bag + self.lost_to_damage == self.bus
+
+
+def rejections_in_span(count: Recount) -> RejectionSpan | None:
+    """The RejectionSpan of the bag's /bus/stats; None without any. The bus bills each refusal to
+    a step it has not yet closed, so the ones its stats report are those it received up to its
+    last recorded stats and, of a recording that began late, after its first (whose total counts
+    refusals the recording never saw: the bus's totals run from its start). The recorder hears
+    each in about that order and logs it no earlier than it was sent, so a damaged chunk may
+    have held some if it held messages logged after the first stats was sent (of a recording
+    that began late; else at any time) and before the last was logged."""
     if not count.stats_at:
         return None
-    (first_at, first), (last_at, last) = count.stats_at[0], count.stats_at[-1]
+    (first_at, first_m, first), (last_at, last_m, last) = count.stats_at[0], count.stats_at[-1]
     began_late = int(first.episode) in count.began_late
     bag = sum(1 for i in count.rejected_at if (not began_late or i > first_at) and i < last_at)
     bus = int(last.total_rejected) - int(first.total_rejected) + (0 if began_late else int(first.rejected_packets))
-    return bag, bus
+    after = _sent_ns(first_m) if began_late else -math.inf
+    cov = count.coverage
+    return RejectionSpan(bag, bus, cov.damaged_anywhere or cov.damaged_between(after, last_m.log_time_ns))
 
 
 def _per_step_figures(steps: list[StepStats], last: BusStats | None) -> dict:
@@ -533,6 +562,10 @@ def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
     if report["damaged_steps"]:
         lines.append(f"{report['damaged_steps']} steps that lost messages to a damaged chunk count as damaged, "
                      "not as mismatches, and are left out of the per-step figures")
+    if report["rejections_lost_to_damage"]:
+        lines.append(f"{report['rejections_lost_to_damage']} of the {report['stats_rejected_in_span']} rejections "
+                     "/bus/stats reports over the span the bag holds are not in it: a damaged chunk in that span "
+                     "may have held their packets, so the bag's count may fall short of the bus's (never exceed it)")
     if report["stats_before_mac"]:
         lines.append(f"error: {report['stats_before_mac']} /bus/stats messages have the layout BusStats had "
                      "before it carried a MAC: a bag recorded by an older version, which this audit cannot read")
