@@ -1,6 +1,7 @@
 """The audit of a recording that holds part of a run: the steps its start or end cut short are
 truncation, anything else a mismatch; rejections compare over the span it holds; it says
 whether it checked MACs."""
+import dataclasses
 import pathlib
 import struct
 
@@ -11,9 +12,9 @@ rclpy = pytest.importorskip("rclpy", reason="run inside the workspace env (scrip
 from flycns_msgs.msg import BusPacket, BusSlot, BusStats, SlotAck  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from flycns_bridge import auth, codec, wire  # noqa: E402
+from flycns_bridge import audit as audit_module, auth, codec, wire  # noqa: E402
 from flycns_bridge.audit import audit, main  # noqa: E402
-from flycns_bridge.bag import CHUNK_SIZE, BagWriter, qos_yaml, repair  # noqa: E402
+from flycns_bridge.bag import CHUNK_SIZE, BagWriter, qos_yaml, read_messages, repair  # noqa: E402
 from flycns_bridge.bus_spec import BITS_PER_PACKET, NUM_LIMBS, Direction  # noqa: E402
 from flycns_bridge.topics import ACK_TOPIC, SLOT_TOPIC, STATS_TOPIC  # noqa: E402
 
@@ -514,8 +515,21 @@ def test_a_damaged_chunk_in_the_span_excuses_no_refusal_beyond_the_bus_s_count(t
     assert report["rejections_lost_to_damage"] == 0 and report["mismatches"] == [] and not report["matches_bus_stats"]
 
 
-def test_a_damaged_chunk_of_unknown_range_may_have_held_the_refusals_the_bag_lacks(tmp_path):
+def test_a_damaged_chunk_whose_header_range_is_unreadable_takes_its_range_from_the_index(tmp_path):
     lost = _refusals_and_a_damaged_chunk(tmp_path / "bag", range_unreadable=True)
+    report = audit(tmp_path / "bag")
+    damaged = report["damaged_chunks"][0]
+    assert damaged["start_ns"] is not None and damaged["start_ns"] <= damaged["end_ns"] < 2 ** 63
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"], report["rejections_lost_to_damage"]) \
+        == (STEPS - len(lost), STEPS, len(lost))
+
+
+def test_a_damaged_chunk_of_unknown_range_may_have_held_the_refusals_the_bag_lacks(tmp_path, monkeypatch):
+    lost = _refusals_and_a_damaged_chunk(tmp_path / "bag")
+    contents = read_messages(tmp_path / "bag")
+    # A torn file's damaged chunk with no whole chunk beside it has no known range (bag._bounded_times).
+    contents.damaged = [dataclasses.replace(d, start_ns=None, end_ns=None) for d in contents.damaged]
+    monkeypatch.setattr(audit_module, "read_messages", lambda bag: contents)
     report = audit(tmp_path / "bag")
     assert report["damaged_chunks"][0]["start_ns"] is None
     # (What its steps lost is a mismatch: a chunk of unknown range explains no step's loss.)

@@ -377,7 +377,7 @@ def _first_record(data: bytes, pos: int, opcode: int) -> int:
 # --- a chunk whose own record length is damaged ---------------------------------------------------
 
 @pytest.mark.parametrize("length", ["past the end of the file", "mid-chunk"])
-def test_a_chunk_whose_record_length_is_damaged_is_skipped_by_the_index_of_a_complete_file(
+def test_a_chunk_whose_record_length_alone_is_damaged_is_read_by_the_index_of_a_complete_file(
         complete_bag, tmp_path, length):
     chunks, _, _ = _layout(complete_bag)
     bad = chunks[len(chunks) // 2]
@@ -390,13 +390,35 @@ def test_a_chunk_whose_record_length_is_damaged_is_skipped_by_the_index_of_a_com
     mcap.write_bytes(bytes(data))
 
     scan = scan_mcap(mcap)
-    assert scan.complete and scan.stopped is None and scan.torn_bytes == 0
+    assert scan.complete and scan.stopped is None and scan.torn_bytes == 0 and scan.damaged == []
+    assert [deserialize_message(m.data, BusPacket).step for m in scan.messages] == list(range(N))
+    assert len(scan.damaged_heads) == 1 and f"damaged record length field (it says {wrong} bytes" in scan.damaged_heads[0]
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N and report["damaged_chunks"] == []
+    assert report["kept_original"] == "bag_0.mcap.damaged" and "rewritten, its messages kept" in report["why"]
+    assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == list(range(N))
+    assert repair(folder)["repaired"] is False  # the rewritten file needs nothing more
+
+
+def test_a_chunk_whose_record_length_and_records_are_damaged_is_skipped_by_the_index_of_a_complete_file(
+        complete_bag, tmp_path):
+    chunks, _, _ = _layout(complete_bag)
+    bad = chunks[len(chunks) // 2]
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    struct.pack_into("<Q", data, bad.chunk_start_offset + 1, len(data))
+    data[bad.chunk_start_offset + bad.chunk_length - 3] ^= 0xFF  # a byte of its last record
+    mcap.write_bytes(bytes(data))
+
+    scan = scan_mcap(mcap)
+    assert scan.complete and scan.damaged_heads == []
     assert [deserialize_message(m.data, BusPacket).step for m in scan.messages] == _outside(bad)
     assert [(d.offset, d.length) for d in scan.damaged] == [(bad.chunk_start_offset, bad.chunk_length)]
-    assert f"damaged record length field (it says {wrong} bytes" in scan.damaged[0].why
+    assert "damaged record length field" in scan.damaged[0].why and "fails its CRC" in scan.damaged[0].why
     report = repair(folder)
-    assert report["repaired"] and report["messages"] == N - _in(bad) and report["torn_bytes"] == 0
-    assert report["kept_original"] == "bag_0.mcap.damaged" and "torn tail" not in report["why"]
+    assert report["repaired"] and report["messages"] == N - _in(bad)
     assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == _outside(bad)
 
 

@@ -283,6 +283,9 @@ class McapScan:
     damaged: list[DamagedChunk] = field(default_factory=list)
     orphaned: int = 0  # messages after a damaged chunk on a channel only that chunk defined
     whole_chunks: list[_WholeChunk] = field(default_factory=list)  # those holding messages, in file order
+    # chunks whose record head alone is damaged (their records read by the index, CRC checked):
+    # every reader that follows the index reads them; `repair` rewrites the head for those that stream
+    damaged_heads: list[str] = field(default_factory=list)
 
     @property
     def torn_bytes(self) -> int:
@@ -430,15 +433,21 @@ def _read_indexed_chunk(buf: bytes, pos: int, entry: ChunkIndex, scan: McapScan)
     stop = pos + entry.chunk_length
     times = entry.message_start_time, entry.message_end_time
     opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+    damaged = len(scan.damaged)
+    # The CRC covers the chunk's records, not its record head: read by the index's length, a
+    # chunk whose head alone was damaged still proves its messages whole.
+    _read_chunk(scan, buf[pos + _RECORD_HEAD.size:stop], pos, stop, times)
     if opcode == Opcode.CHUNK and _RECORD_HEAD.size + length == entry.chunk_length:
-        _read_chunk(scan, buf[pos + _RECORD_HEAD.size:stop], pos, stop, times)
         return stop
     if opcode != Opcode.CHUNK:
         why = f"is no chunk record where its index puts one (its opcode is {opcode:#04x}): its record head is damaged"
     else:
         why = (f"has a damaged record length field (it says {length} bytes, "
                f"its index {entry.chunk_length - _RECORD_HEAD.size})")
-    scan.damaged.append(DamagedChunk(scan.path.name, pos, entry.chunk_length, why, *times))
+    if len(scan.damaged) > damaged:  # its content is damaged too: both said
+        scan.damaged[-1] = dataclasses.replace(scan.damaged[-1], why=f"{why}, and {scan.damaged[-1].why}")
+    else:
+        scan.damaged_heads.append(f"the chunk at byte {pos} {why}; its records pass their CRC")
     return stop
 
 
@@ -630,7 +639,7 @@ def repair(folder: str | pathlib.Path) -> dict:
     scan = scan_mcap(path)
     report: dict = {"bag": str(folder), "file": path.name, "repaired": False, "messages": len(scan.messages)}
     unreadable = _index_error(path) if scan.complete and not scan.damaged else None
-    if scan.complete and not scan.damaged and unreadable is None:
+    if scan.complete and not scan.damaged and not scan.damaged_heads and unreadable is None:
         return report | {"why": "complete: nothing to repair"}
     if not scan.messages:
         raise BagError(f"{path}: no readable message before byte {scan.good_bytes} ({_what_is_lost(scan)}); "
@@ -642,7 +651,8 @@ def repair(folder: str | pathlib.Path) -> dict:
     why = _what_is_lost(scan, unreadable)
     damaged = [d.as_dict() for d in scan.damaged]
     note = {"why": why, "dropped_bytes": str(scan.dropped_bytes), "torn_bytes": str(scan.torn_bytes),
-            "damaged_chunks": json.dumps(damaged), "orphaned_messages": str(scan.orphaned),
+            "damaged_chunks": json.dumps(damaged), "damaged_heads": json.dumps(scan.damaged_heads),
+            "orphaned_messages": str(scan.orphaned),
             "complete": str(scan.complete).lower(), "good_bytes": str(scan.good_bytes),
             "original_bytes": str(scan.size), "last_good_log_time_ns": str(last_ns), "original": kept.name}
     if not kept.exists():
@@ -652,7 +662,8 @@ def repair(folder: str | pathlib.Path) -> dict:
     write_metadata(path.parent, path.name, topics, min(m.log_time for m in scan.messages), last_ns)
     return report | {
         "repaired": True, "why": why, "dropped_bytes": scan.dropped_bytes, "torn_bytes": scan.torn_bytes,
-        "damaged_chunks": damaged, "orphaned_messages": scan.orphaned, "index_unreadable": unreadable,
+        "damaged_chunks": damaged, "damaged_heads": scan.damaged_heads, "orphaned_messages": scan.orphaned,
+        "index_unreadable": unreadable,
         "good_bytes": scan.good_bytes, "original_bytes": scan.size, "last_good_log_time_ns": last_ns,
         "kept_original": kept.name, "messages_per_topic": {t.name: t.count for t in topics},
     }
@@ -663,8 +674,9 @@ def _what_is_lost(scan: McapScan, unreadable: str | None = None) -> str:
     of a file whose index could not be read, `unreadable`, that it left out nothing)."""
     if unreadable is not None:
         return f"the MCAP reader could not read its index ({unreadable}): rebuilt, every message kept"
-    parts = [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
-             "after it kept" for d in scan.damaged]
+    parts = [f"{head}: rewritten, its messages kept" for head in scan.damaged_heads]
+    parts += [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
+              "after it kept" for d in scan.damaged]
     if scan.orphaned:
         parts.append(f"{scan.orphaned} later messages on channels defined only in a damaged chunk dropped")
     if not scan.complete:
@@ -730,6 +742,8 @@ def main(argv: list[str] | None = None) -> int:
             lost.append(f"{report['torn_bytes']} bytes of torn tail")
         if report["index_unreadable"]:
             lost.append("nothing: it rebuilt the index the MCAP reader could not read")
+        if report["damaged_heads"] and not lost:
+            lost.append(f"nothing: it rewrote {len(report['damaged_heads'])} damaged chunk record heads")
         print(f"[record --repair] {bag}: kept {report['messages']} messages (the last logged at "
               f"{last.isoformat()}), dropped {' and '.join(lost) or 'nothing but the missing summary'}; "
               f"the original file is {bag / report['kept_original']}", file=sys.stderr)
