@@ -10,8 +10,8 @@ loss reductions are computed outside the autocast region, in float32. Exported a
 the ROS graph always run float32.
 
 bf16 pays only on a CPU that multiplies bf16 natively (AMX tiles or AVX-512 BF16): elsewhere
-oneDNN emulates it, and a 4096x256 by 256x256 product took 424 ms in bf16 against 16 ms in
-float32 on an AVX2-only AMD EPYC. So ``auto``, the default, picks bf16 only where it is native.
+oneDNN emulates it, and a 4096x256 by 256x256 product on one thread took 391 ms in bf16
+against 8 ms in float32 on an AVX2-only AMD EPYC (docs/toolchain.md). So ``auto``, the default, picks bf16 only where it is native.
 """
 from __future__ import annotations
 
