@@ -376,9 +376,10 @@ def _first_record(data: bytes, pos: int, opcode: int) -> int:
 
 # --- a chunk whose own record length is damaged ---------------------------------------------------
 
-@pytest.mark.parametrize("length", ["past the end of the file", "mid-chunk"])
-def test_a_chunk_whose_record_length_alone_is_damaged_is_read_by_the_index_of_a_complete_file(
-        complete_bag, tmp_path, length):
+def _with_a_damaged_chunk_length(complete_bag, tmp_path, length: str, records_too: bool = False):
+    """A copy of `complete_bag` whose middle chunk's record length says `length` ("past the end
+    of the file" or "mid-chunk"), and with `records_too` a byte of its last record flipped:
+    (folder, its .mcap, the chunk's index entry, the length written)."""
     chunks, _, _ = _layout(complete_bag)
     bad = chunks[len(chunks) // 2]
     folder = tmp_path / "bag"
@@ -387,7 +388,16 @@ def test_a_chunk_whose_record_length_alone_is_damaged_is_read_by_the_index_of_a_
     data = bytearray(mcap.read_bytes())
     wrong = len(data) if length == "past the end of the file" else bad.chunk_length // 2
     struct.pack_into("<Q", data, bad.chunk_start_offset + 1, wrong)
+    if records_too:
+        data[bad.chunk_start_offset + bad.chunk_length - 3] ^= 0xFF
     mcap.write_bytes(bytes(data))
+    return folder, mcap, bad, wrong
+
+
+@pytest.mark.parametrize("length", ["past the end of the file", "mid-chunk"])
+def test_a_chunk_whose_record_length_alone_is_damaged_is_read_by_the_index_of_a_complete_file(
+        complete_bag, tmp_path, length):
+    folder, mcap, bad, wrong = _with_a_damaged_chunk_length(complete_bag, tmp_path, length)
 
     scan = scan_mcap(mcap)
     assert scan.complete and scan.stopped is None and scan.torn_bytes == 0 and scan.damaged == []
@@ -402,15 +412,8 @@ def test_a_chunk_whose_record_length_alone_is_damaged_is_read_by_the_index_of_a_
 
 def test_a_chunk_whose_record_length_and_records_are_damaged_is_skipped_by_the_index_of_a_complete_file(
         complete_bag, tmp_path):
-    chunks, _, _ = _layout(complete_bag)
-    bad = chunks[len(chunks) // 2]
-    folder = tmp_path / "bag"
-    shutil.copytree(complete_bag, folder)
-    mcap = next(folder.glob("*.mcap"))
-    data = bytearray(mcap.read_bytes())
-    struct.pack_into("<Q", data, bad.chunk_start_offset + 1, len(data))
-    data[bad.chunk_start_offset + bad.chunk_length - 3] ^= 0xFF  # a byte of its last record
-    mcap.write_bytes(bytes(data))
+    folder, mcap, bad, _ = _with_a_damaged_chunk_length(complete_bag, tmp_path, "past the end of the file",
+                                                        records_too=True)
 
     scan = scan_mcap(mcap)
     assert scan.complete and scan.damaged_heads == []
