@@ -160,3 +160,12 @@ def test_a_sweep_stopped_during_the_suite_resumes_the_suite_not_the_training_or_
     assert len(suites) == 2 and sweep.is_done("x") and not sweep.exported_marker("x").exists()
     assert not (tmp_path / "policies" / "archive").exists()  # the export was kept, not archived as an old run
     assert json.loads((tmp_path / "policies" / "x" / "manifest.json").read_text())["commands"]["train"]
+
+
+def test_status_tells_a_runs_share_of_its_steps_and_its_recent_pace():
+    sweep = _sweep()
+    rows = [dict(env_steps=str(1000 * i), wall_s=str(2.0 * i)) for i in range(1, 31)]  # 500 steps/s
+    assert sweep.pace(rows, 60000) == (" of 60000 (50 %), 500 env steps/s over its last 20 iterations: "
+                                       "~1 min of PPO left")
+    assert sweep.pace(rows[:1], 60000) == " of 60000 (2 %)"  # one row: no pace yet
+    assert sweep.total_steps(["--steps", "10", "--lr", "1", "--steps", "20"]) == 20
