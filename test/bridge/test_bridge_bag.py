@@ -425,22 +425,26 @@ def test_a_chunk_whose_record_length_and_records_are_damaged_is_skipped_by_the_i
     assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == _outside(bad)
 
 
-def test_a_record_between_chunks_whose_length_runs_into_the_next_indexed_chunk_ends_the_scan_there(
+def test_a_record_between_chunks_whose_length_runs_into_the_next_indexed_chunk_is_skipped_to_that_chunk(
         complete_bag, tmp_path):
     chunks, _, _ = _layout(complete_bag)
     middle = len(chunks) // 2
-    mcap = tmp_path / "bag_0.mcap"
-    data = bytearray(next(complete_bag.glob("*.mcap")).read_bytes())
+    folder = tmp_path / "bag"
+    shutil.copytree(complete_bag, folder)
+    mcap = next(folder.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
     after = chunks[middle].chunk_start_offset + chunks[middle].chunk_length  # the chunk's message index
     assert data[after] == Opcode.MESSAGE_INDEX
     struct.pack_into("<Q", data, after + 1, len(data))
     mcap.write_bytes(bytes(data))
 
     scan = scan_mcap(mcap)
-    assert not scan.complete and scan.good_bytes == after and scan.damaged == []
-    assert scan.stopped == (f"the record at byte {after} does not parse (it runs into the indexed chunk at byte "
-                            f"{chunks[middle + 1].chunk_start_offset})")
-    assert len(scan.messages) == sum(_in(c) for c in chunks[:middle + 1])
+    assert scan.complete and scan.damaged == [] and scan.stopped is None
+    assert scan.skipped == [(after, chunks[middle + 1].chunk_start_offset - after)]
+    assert [deserialize_message(m.data, BusPacket).step for m in scan.messages] == list(range(N))
+    report = repair(folder)
+    assert report["repaired"] and report["messages"] == N and "skipped to the next chunk" in report["why"]
+    assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == list(range(N))
 
 
 def test_a_torn_file_whose_damaged_chunk_length_lands_on_bytes_that_do_not_parse_is_torn_there(

@@ -7,8 +7,9 @@ truncated tail instead of failing, and `repair` (`scripts/record --repair BAG`) 
 into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails or whose
 fields do not parse (bytes changed on disk, not cut) is reported by its offset and skipped: the
 chunks after it are kept. In a complete file the summary's chunk index (under the summary's
-CRC) says where each chunk ends, so a chunk whose own length field is damaged is skipped the
-same way. A complete file whose index the MCAP reader cannot follow is read record by record,
+CRC) says where each chunk ends: a chunk whose record head alone is damaged is read by it (its
+records still pass their CRC) and rewritten by `repair`, and bytes between chunks that do not
+parse (message indexes, which `repair` rebuilds) are skipped to the next chunk. A complete file whose index the MCAP reader cannot follow is read record by record,
 and reported, and `repair` rebuilds it.
 ROS-free: schemas come from the .msg files found on AMENT_PREFIX_PATH.
 """
@@ -286,6 +287,9 @@ class McapScan:
     # chunks whose record head alone is damaged (their records read by the index, CRC checked):
     # every reader that follows the index reads them; `repair` rewrites the head for those that stream
     damaged_heads: list[str] = field(default_factory=list)
+    # (offset, bytes) between two indexed chunks that do not parse, skipped to the next chunk: in a
+    # chunked file they are message indexes, which the repair rebuilds
+    skipped: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def torn_bytes(self) -> int:
@@ -294,7 +298,7 @@ class McapScan:
 
     @property
     def dropped_bytes(self) -> int:
-        return self.torn_bytes + sum(d.length for d in self.damaged)
+        return self.torn_bytes + sum(d.length for d in self.damaged) + sum(n for _, n in self.skipped)
 
     def add(self, record: McapRecord) -> None:
         if isinstance(record, Schema):
@@ -359,7 +363,11 @@ def _walk(buf: bytes, scan: McapScan, index: dict[int, ChunkIndex]) -> None:
         later = bisect.bisect_right(starts, pos)
         limit = starts[later] if later < len(starts) else len(buf)  # no record may run into an indexed chunk
         if (record := _record_at(buf, pos, limit)) is None:
-            break
+            if limit == len(buf):
+                break
+            scan.skipped.append((pos, limit - pos))  # a trusted index says where the next chunk begins
+            scan.good_bytes = pos = limit
+            continue
         opcode, start, stop = record
         body = ReadDataStream(io.BytesIO(buf[start:stop]))
         if opcode == Opcode.DATA_END:
@@ -382,9 +390,7 @@ def _walk(buf: bytes, scan: McapScan, index: dict[int, ChunkIndex]) -> None:
                 return
         # Message indexes, attachments and metadata: the repair rebuilds the indexes; our bags have no others.
         scan.good_bytes = pos = stop
-    if limit < len(buf):
-        scan.stopped = f"the record at byte {pos} does not parse (it runs into the indexed chunk at byte {limit})"
-    elif pos == len(buf):  # the kill fell between two records
+    if pos == len(buf):  # the kill fell between two records
         scan.stopped = f"the file ends after a whole record, at byte {pos}, with no summary or footer"
     else:
         before = len(scan.messages)
@@ -639,7 +645,7 @@ def repair(folder: str | pathlib.Path) -> dict:
     scan = scan_mcap(path)
     report: dict = {"bag": str(folder), "file": path.name, "repaired": False, "messages": len(scan.messages)}
     unreadable = _index_error(path) if scan.complete and not scan.damaged else None
-    if scan.complete and not scan.damaged and not scan.damaged_heads and unreadable is None:
+    if scan.complete and not (scan.damaged or scan.damaged_heads or scan.skipped) and unreadable is None:
         return report | {"why": "complete: nothing to repair"}
     if not scan.messages:
         raise BagError(f"{path}: no readable message before byte {scan.good_bytes} ({_what_is_lost(scan)}); "
@@ -662,7 +668,8 @@ def repair(folder: str | pathlib.Path) -> dict:
     write_metadata(path.parent, path.name, topics, min(m.log_time for m in scan.messages), last_ns)
     return report | {
         "repaired": True, "why": why, "dropped_bytes": scan.dropped_bytes, "torn_bytes": scan.torn_bytes,
-        "damaged_chunks": damaged, "damaged_heads": scan.damaged_heads, "orphaned_messages": scan.orphaned,
+        "damaged_chunks": damaged, "damaged_heads": scan.damaged_heads, "skipped_between_chunks": scan.skipped,
+        "orphaned_messages": scan.orphaned,
         "index_unreadable": unreadable,
         "good_bytes": scan.good_bytes, "original_bytes": scan.size, "last_good_log_time_ns": last_ns,
         "kept_original": kept.name, "messages_per_topic": {t.name: t.count for t in topics},
@@ -675,6 +682,8 @@ def _what_is_lost(scan: McapScan, unreadable: str | None = None) -> str:
     if unreadable is not None:
         return f"the MCAP reader could not read its index ({unreadable}): rebuilt, every message kept"
     parts = [f"{head}: rewritten, its messages kept" for head in scan.damaged_heads]
+    parts += [f"{n} bytes between chunks at byte {at} do not parse (in a chunked file: message indexes, rebuilt): "
+              "skipped to the next chunk" for at, n in scan.skipped]
     parts += [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
               "after it kept" for d in scan.damaged]
     if scan.orphaned:
@@ -742,6 +751,9 @@ def main(argv: list[str] | None = None) -> int:
             lost.append(f"{report['torn_bytes']} bytes of torn tail")
         if report["index_unreadable"]:
             lost.append("nothing: it rebuilt the index the MCAP reader could not read")
+        if skipped := report["skipped_between_chunks"]:
+            lost.append(f"{sum(n for _, n in skipped)} bytes between chunks that do not parse (message indexes, "
+                        "which it rebuilt)")
         if report["damaged_heads"] and not lost:
             lost.append(f"nothing: it rewrote {len(report['damaged_heads'])} damaged chunk record heads")
         print(f"[record --repair] {bag}: kept {report['messages']} messages (the last logged at "
