@@ -452,17 +452,19 @@ def _refusals_lost_with(chunk) -> set[int]:
 
 
 def _refusals_and_a_damaged_chunk(folder: pathlib.Path, counted=lambda lost: set(range(STEPS)),
-                                  range_unreadable: bool = False) -> set[int]:
+                                  range_unreadable: bool = False, missing: set[int] = frozenset()) -> set[int]:
     """A recording to the STOP with a refused packet in every step, of which a damaged middle
-    chunk holds those of the steps returned (`lost`); the bus counted the refusals of the steps
-    `counted(lost)`. Which steps it counted moves no byte, so a first recording finds the chunk."""
+    chunk holds those of the steps returned (`lost`) and the recording itself lacks those of
+    `missing`; the bus counted the refusals of the steps `counted(lost)`. Which steps it counted
+    moves no byte, so a first recording finds the chunk."""
     probe = folder.with_name(folder.name + "_probe")
-    _record(probe, end="at the stop", refused=dict.fromkeys(range(STEPS), True), complete=True, chunk_size=1536)
-    lost = _refusals_lost_with(_damage_a_chunk(probe, "middle"))
-    assert lost and len(lost) < STEPS  # else these tests test nothing
-    bus_counted = counted(lost)
-    _record(folder, end="at the stop", refused={s: s in bus_counted for s in range(STEPS)}, complete=True,
+    _record(probe, end="at the stop", refused=dict.fromkeys(range(STEPS), True), lost_refused=missing, complete=True,
             chunk_size=1536)
+    lost = _refusals_lost_with(_damage_a_chunk(probe, "middle"))
+    assert lost and len(lost) < STEPS and not lost & missing  # else these tests test nothing
+    bus_counted = counted(lost)
+    _record(folder, end="at the stop", refused={s: s in bus_counted for s in range(STEPS)}, lost_refused=missing,
+            complete=True, chunk_size=1536)
     assert _refusals_lost_with(_damage_a_chunk(folder, "middle", range_unreadable)) == lost
     return lost
 
@@ -506,6 +508,13 @@ def test_refusals_a_damaged_chunk_in_the_span_held_leave_the_bag_short_of_the_bu
         in capsys.readouterr().err
 
 
+def test_a_damaged_chunk_excuses_no_refusal_missing_away_from_it(tmp_path):
+    lost = _refusals_and_a_damaged_chunk(tmp_path / "bag", missing={0})  # step 0: far before the middle chunk
+    report = audit(tmp_path / "bag")
+    assert (report["rejected_in_stats_span"], report["stats_rejected_in_span"]) == (STEPS - len(lost) - 1, STEPS)
+    assert report["rejections_lost_to_damage"] == len(lost) and not report["matches_bus_stats"]
+
+
 def test_a_damaged_chunk_in_the_span_excuses_no_refusal_beyond_the_bus_s_count(tmp_path):
     # The bus counted neither the refusals the chunk holds nor one of the others: the bag holds one more.
     _refusals_and_a_damaged_chunk(tmp_path / "bag",
@@ -527,7 +536,8 @@ def test_a_damaged_chunk_whose_header_range_is_unreadable_takes_its_range_from_t
 def test_a_damaged_chunk_of_unknown_range_may_have_held_the_refusals_the_bag_lacks(tmp_path, monkeypatch):
     lost = _refusals_and_a_damaged_chunk(tmp_path / "bag")
     contents = read_messages(tmp_path / "bag")
-    # A torn file's damaged chunk with no whole chunk beside it has no known range (bag._bounded_times).
+    # A torn file's damaged chunk whose header range is unreadable, with no whole chunk on one side, has no
+    # known range (bag._bounded_times).
     contents.damaged = [dataclasses.replace(d, start_ns=None, end_ns=None) for d in contents.damaged]
     monkeypatch.setattr(audit_module, "read_messages", lambda bag: contents)
     report = audit(tmp_path / "bag")

@@ -306,13 +306,18 @@ def _with_bad_chunk_fields(data: bytearray, chunk, how: str) -> bytes:
     if how == "its name's length":
         data[at + 3] ^= 0xFF
         return bytes(data)
+    if how in ("zstd", "lz4"):  # named a compression its records are not in, the record's length kept
+        (size,) = struct.unpack_from("<Q", data, at + 4)
+        records = data[at + 12:at + 12 + size - len(how)]
+        data[at:at + 12 + size] = struct.pack("<I", len(how)) + how.encode() + struct.pack("<Q", len(records)) + records
+        return bytes(data)
     fields = data[chunk.chunk_start_offset + RECORD_HEAD:at] + struct.pack("<I", 0)
     content = fields + (b"" if how == "ends in its fields" else b"\0" * 4)
     head = struct.pack("<BQ", data[chunk.chunk_start_offset], len(content))
     return bytes(data[:chunk.chunk_start_offset]) + head + content + bytes(data[chunk.chunk_start_offset + chunk.chunk_length:])
 
 
-@pytest.mark.parametrize("how", ["its name's length", "ends in its fields", "ends in its records' length"])
+@pytest.mark.parametrize("how", ["its name's length", "ends in its fields", "ends in its records' length", "zstd", "lz4"])
 def test_a_chunk_whose_fields_do_not_parse_is_skipped_like_one_that_fails_its_crc(complete_bag, tmp_path, how):
     chunks, _, _ = _layout(complete_bag)
     bad = chunks[len(chunks) // 2]
@@ -323,7 +328,8 @@ def test_a_chunk_whose_fields_do_not_parse_is_skipped_like_one_that_fails_its_cr
 
     contents = read_messages(folder)
     assert [d.offset for d in contents.damaged] == [bad.chunk_start_offset]
-    assert "does not parse" in contents.damaged[0].why and len(contents.messages) == N - _in(bad)
+    why = f"does not decompress as {how!r}" if how in ("zstd", "lz4") else "does not parse"
+    assert why in contents.damaged[0].why and len(contents.messages) == N - _in(bad)
     report = repair(folder)
     assert report["repaired"] and report["messages"] == N - _in(bad)
     assert _steps_by_mcap(mcap) == [deserialize_message(m.data, BusPacket).step for m in contents.messages]
@@ -447,6 +453,40 @@ def test_a_record_between_chunks_whose_length_runs_into_the_next_indexed_chunk_i
     assert _steps_by_mcap(mcap) == _steps_by_rosbags(folder) == list(range(N))
 
 
+@pytest.mark.parametrize("opcode", [Opcode.CHUNK, Opcode.DATA_END, Opcode.MESSAGE, Opcode.SCHEMA])
+def test_a_message_index_whose_opcode_is_damaged_is_skipped_and_makes_no_phantom_record(complete_bag, tmp_path,
+                                                                                     opcode):
+    chunks, _, _ = _layout(complete_bag)
+    middle = len(chunks) // 2
+    mcap = tmp_path / "bag_0.mcap"
+    data = bytearray(next(complete_bag.glob("*.mcap")).read_bytes())
+    after = chunks[middle].chunk_start_offset + chunks[middle].chunk_length
+    assert data[after] == Opcode.MESSAGE_INDEX
+    data[after] = opcode  # one flipped byte: a chunk, a data end, a message or a schema, as it would read
+    mcap.write_bytes(bytes(data))
+
+    scan = scan_mcap(mcap)
+    assert scan.complete and scan.damaged == [] and scan.damaged_heads == []
+    assert scan.skipped == [(after, chunks[middle + 1].chunk_start_offset - after)]
+    assert [deserialize_message(m.data, BusPacket).step for m in scan.messages] == list(range(N))
+
+
+def test_a_damaged_message_index_after_the_last_chunk_leaves_a_complete_file_complete(complete_bag, tmp_path):
+    chunks, _, summary_start = _layout(complete_bag)
+    mcap = tmp_path / "bag_0.mcap"
+    data = bytearray(next(complete_bag.glob("*.mcap")).read_bytes())
+    after = chunks[-1].chunk_start_offset + chunks[-1].chunk_length
+    assert data[after] == Opcode.MESSAGE_INDEX
+    struct.pack_into("<Q", data, after + 1, len(data))
+    mcap.write_bytes(bytes(data))
+
+    scan = scan_mcap(mcap)
+    assert scan.complete and scan.torn_bytes == 0 and scan.damaged == []
+    data_end = summary_start - 13  # the DataEnd record: its head and a CRC
+    assert scan.skipped == [(after, data_end - after)]
+    assert len(scan.messages) == N
+
+
 def test_a_torn_file_whose_damaged_chunk_length_lands_on_bytes_that_do_not_parse_is_torn_there(
         complete_bag, tmp_path):
     chunks, message, summary_start = _layout(complete_bag)
@@ -483,12 +523,11 @@ def test_a_damaged_chunk_s_stated_time_range_is_bounded_by_its_index_or_its_whol
     struct.pack_into("<QQ", data, bad.chunk_start_offset + RECORD_HEAD, *stated)  # fields its CRC does not cover
     mcap.write_bytes(bytes(data))
     before, after = chunks[chunks.index(bad) - 1], chunks[chunks.index(bad) + 1]
-    if not torn:
-        expected = bad.message_start_time, bad.message_end_time
-    elif stated == (0, 2**63):  # clipped to the first message before it and the last after it
-        expected = before.message_start_time, after.message_end_time
-    else:  # wholly outside those bounds: the gap between the two
-        expected = before.message_end_time, after.message_start_time
+    # Complete: its index's range. Torn: clipped to, or (stated wholly outside it) replaced by, the
+    # gap from the last message before it to the first after it, which holds its own range.
+    expected = (bad.message_start_time, bad.message_end_time) if not torn else \
+        (before.message_end_time, after.message_start_time)
+    assert expected[0] <= bad.message_start_time <= bad.message_end_time <= expected[1]
 
     (damaged,) = read_messages(folder).damaged
     assert (damaged.start_ns, damaged.end_ns) == expected

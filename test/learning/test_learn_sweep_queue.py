@@ -166,6 +166,8 @@ def test_status_tells_a_runs_share_of_its_steps_and_its_recent_pace():
     sweep = _sweep()
     rows = [dict(env_steps=str(1000 * i), wall_s=str(2.0 * i)) for i in range(1, 31)]  # 500 steps/s
     assert sweep.pace(rows, 60000) == (" of 60000 (50 %), 500 env steps/s over its last 20 iterations: "
-                                       "~1 min of PPO left")
+                                       "~1 min of PPO left, evaluations not counted")
     assert sweep.pace(rows[:1], 60000) == " of 60000 (2 %)"  # one row: no pace yet
+    assert sweep.pace(rows, None) == ""
     assert sweep.total_steps(["--steps", "10", "--lr", "1", "--steps", "20"]) == 20
+    assert sweep.total_steps(["--steps=30"]) == 30 and sweep.total_steps(["--lr", "1"]) is None

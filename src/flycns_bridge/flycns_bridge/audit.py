@@ -462,22 +462,27 @@ def _explained(key: Key, mine: StepStats, theirs: BusStats | None, count: Recoun
 @dataclass(frozen=True)
 class RejectionSpan:
     """The refused packets the bag holds and the rejections the bus reported, over the span of
-    /bus/stats the bag holds, and whether a damaged chunk may have held messages of that span."""
+    /bus/stats the bag holds, and how many of the bus's a damaged chunk may have held (`excusable`)."""
 
     bag: int
     bus: int
-    damaged: bool
+    excusable: int = 0
 
     @property
     def lost_to_damage(self) -> int:
-        """How many of the bus's rejections the bag lacks where a damaged chunk may have held them
-        (else 0): it may have held any number of refused packets, but nothing explains one more
-        in the bag than the bus counted."""
-        return max(self.bus - self.bag, 0) if self.damaged else 0
+        """How many of the bus's rejections the bag lacks that damaged chunks may have held: no
+        more than the bus counted around them, and nothing explains one more in the bag than the
+        bus counted."""
+        return min(max(self.bus - self.bag, 0), self.excusable)
 
     @property
     def matches(self) -> bool:
         return self.bag + self.lost_to_damage == self.bus
+
+
+DAMAGE_SLACK_STATS = 2  # stats either side of a damaged chunk's range: a refusal the recorder logged
+# in it reaches the bus about when the recorder got it, but the step it is billed to may close a
+# step or two later under load
 
 
 def rejections_in_span(count: Recount) -> RejectionSpan | None:
@@ -485,18 +490,37 @@ def rejections_in_span(count: Recount) -> RejectionSpan | None:
     a step it has not yet closed, so the ones its stats report are those it received up to its
     last recorded stats and, of a recording that began late, after its first (whose total counts
     refusals the recording never saw: the bus's totals run from its start). The recorder hears
-    each in about that order and logs it no earlier than it was sent, so a damaged chunk may
-    have held some if it held messages logged after the first stats was sent (of a recording
-    that began late; else at any time) and before the last was logged."""
+    each in about that order. A damaged chunk held what was logged in its time range, so the
+    refusals it may have held are among those the bus reported from the last stats logged
+    before that range to the first after it (DAMAGE_SLACK_STATS more each side), less the ones
+    the bag holds there; a chunk of unknown range may have held any of the span's."""
     if not count.stats_at:
         return None
-    (first_at, first_m, first), (last_at, last_m, last) = count.stats_at[0], count.stats_at[-1]
+    (first_at, _, first), (last_at, _, last) = count.stats_at[0], count.stats_at[-1]
     began_late = int(first.episode) in count.began_late
     bag = sum(1 for i in count.rejected_at if (not began_late or i > first_at) and i < last_at)
-    bus = int(last.total_rejected) - int(first.total_rejected) + (0 if began_late else int(first.rejected_packets))
-    after = _sent_ns(first_m) if began_late else -math.inf
+    start = int(first.total_rejected) - (0 if began_late else int(first.rejected_packets))
+    bus = int(last.total_rejected) - start
     cov = count.coverage
-    return RejectionSpan(bag, bus, cov.damaged_anywhere or cov.damaged_between(after, last_m.log_time_ns))
+    if cov.damaged_anywhere:
+        return RejectionSpan(bag, bus, bus)
+    logged = [m.log_time_ns for _, m, _ in count.stats_at]
+    totals = [start, *(int(stats.total_rejected) for _, _, stats in count.stats_at)]  # totals[k + 1]: stats k's
+    windows = []  # (lo, hi): the bus's rejections from totals[lo] to totals[hi] are near a damaged chunk
+    for chunk_start, chunk_end in cov.damaged:
+        # totals[b] is the last stats logged before the chunk's range, totals[a + 1] the first after it
+        b, a = bisect_left(logged, chunk_start), bisect_right(logged, chunk_end)
+        windows.append((max(b - DAMAGE_SLACK_STATS, 0), min(a + 1 + DAMAGE_SLACK_STATS, len(logged))))
+    # the replay index each totals[k] was reported at (before the first: the span's own start)
+    edges = [first_at if began_late else -1, *(i for i, _, _ in count.stats_at)]
+    excusable, reach = 0, 0
+    for lo, hi in sorted(windows):  # overlapping windows counted once
+        lo = max(lo, reach)
+        if hi > lo:
+            held = sum(1 for i in count.rejected_at if edges[lo] < i < edges[hi])
+            excusable += max(totals[hi] - totals[lo] - held, 0)  # what the bag lacks there, and only there
+            reach = hi
+    return RejectionSpan(bag, bus, excusable)
 
 
 def _per_step_figures(steps: list[StepStats], last: BusStats | None) -> dict:

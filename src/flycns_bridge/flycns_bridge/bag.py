@@ -6,17 +6,17 @@ leaves a file whose whole records can still be read: `read_messages` reads them 
 truncated tail instead of failing, and `repair` (`scripts/record --repair BAG`) rewrites them
 into a complete file that any MCAP or rosbag2 reader opens. A chunk whose CRC fails or whose
 fields do not parse (bytes changed on disk, not cut) is reported by its offset and skipped: the
-chunks after it are kept. In a complete file the summary's chunk index (under the summary's
-CRC) says where each chunk ends: a chunk whose record head alone is damaged is read by it (its
-records still pass their CRC) and rewritten by `repair`, and bytes between chunks that do not
-parse (message indexes, which `repair` rebuilds) are skipped to the next chunk. A complete file whose index the MCAP reader cannot follow is read record by record,
+chunks after it are kept. A complete file is read by the summary's chunk index (under the
+summary's CRC), as a seeking MCAP reader reads it: a chunk whose record head alone is damaged
+is read by the index's length (its records still pass their CRC) and rewritten by `repair`, and
+between chunks only the records a chunked file holds there are read; anything else there is
+skipped to the next chunk and noted (`McapScan.skipped`). A complete file whose index the MCAP reader cannot follow is read record by record,
 and reported, and `repair` rebuilds it.
 ROS-free: schemas come from the .msg files found on AMENT_PREFIX_PATH.
 """
 from __future__ import annotations
 
 import argparse
-import bisect
 import dataclasses
 import datetime
 import io
@@ -287,8 +287,8 @@ class McapScan:
     # chunks whose record head alone is damaged (their records read by the index, CRC checked):
     # every reader that follows the index reads them; `repair` rewrites the head for those that stream
     damaged_heads: list[str] = field(default_factory=list)
-    # (offset, bytes) between two indexed chunks that do not parse, skipped to the next chunk: in a
-    # chunked file they are message indexes, which the repair rebuilds
+    # (offset, bytes) between indexed chunks that are no record a chunked file holds there, or do not
+    # parse: skipped to the next chunk, as no indexed reader reads them (message indexes are rebuilt)
     skipped: list[tuple[int, int]] = field(default_factory=list)
 
     @property
@@ -298,7 +298,7 @@ class McapScan:
 
     @property
     def dropped_bytes(self) -> int:
-        return self.torn_bytes + sum(d.length for d in self.damaged) + sum(n for _, n in self.skipped)
+        return self.torn_bytes + sum(d.length for d in self.damaged)
 
     def add(self, record: McapRecord) -> None:
         if isinstance(record, Schema):
@@ -342,32 +342,54 @@ def scan_mcap(path: pathlib.Path) -> McapScan:
     if not buf.startswith(_MAGIC):
         raise BagError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
     scan = McapScan(path, len(buf), good_bytes=len(_MAGIC))
-    index = {c.chunk_start_offset: c for c in _trusted_chunk_indexes(buf) or ()}
-    _walk(buf, scan, index)
+    if (trusted := _trusted_chunk_indexes(buf)) is not None:
+        _walk_indexed(buf, scan, *trusted)
+        return scan
+    _walk(buf, scan)
     for i, chunk in enumerate(scan.damaged):
-        if chunk.offset not in index:
-            start, end = _bounded_times(scan, chunk)
-            scan.damaged[i] = dataclasses.replace(chunk, start_ns=start, end_ns=end)
+        start, end = _bounded_times(scan, chunk)
+        scan.damaged[i] = dataclasses.replace(chunk, start_ns=start, end_ns=end)
     return scan
 
 
-def _walk(buf: bytes, scan: McapScan, index: dict[int, ChunkIndex]) -> None:
-    """Read the records of `buf` into `scan` until its data end or the first record that is torn
-    or does not parse; `index`: the chunks a trusted summary lists, by offset."""
-    starts = sorted(index)
+_DATA_END_BYTES = _RECORD_HEAD.size + 4  # a DataEnd record: its head and the data section's CRC
+_BETWEEN_CHUNKS = (Opcode.MESSAGE_INDEX, Opcode.METADATA, Opcode.ATTACHMENT, Opcode.SCHEMA, Opcode.CHANNEL)
+
+
+def _walk_indexed(buf: bytes, scan: McapScan, chunks: list[ChunkIndex], data_end: int) -> None:
+    """Read a complete file by its trusted chunk index, as a seeking MCAP reader does: every
+    chunk it lists (by the index's offsets and lengths, not the chunks' own length fields), and
+    between them only the records a chunked file holds there. Anything else there, or a record
+    running into the next chunk, is skipped to that chunk and noted (`scan.skipped`): no
+    indexed reader reads such bytes either."""
     pos = len(_MAGIC)
-    while True:
-        if pos in index:
-            scan.good_bytes = pos = _read_indexed_chunk(buf, pos, index[pos], scan)
-            continue
-        later = bisect.bisect_right(starts, pos)
-        limit = starts[later] if later < len(starts) else len(buf)  # no record may run into an indexed chunk
-        if (record := _record_at(buf, pos, limit)) is None:
-            if limit == len(buf):
-                break
-            scan.skipped.append((pos, limit - pos))  # a trusted index says where the next chunk begins
-            scan.good_bytes = pos = limit
-            continue
+    for limit, entry in [*((c.chunk_start_offset, c) for c in chunks), (data_end, None)]:
+        while pos < limit:
+            record = _record_at(buf, pos, limit)
+            opcode = record[0] if record else None
+            if opcode == Opcode.HEADER and pos == len(_MAGIC) or opcode in _BETWEEN_CHUNKS:
+                try:
+                    body = ReadDataStream(io.BytesIO(buf[record[1]:record[2]]))
+                    if opcode == Opcode.HEADER:
+                        scan.profile = Header.read(body).profile
+                    elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                        scan.add(_schema_channel_or_message(opcode, body, record[2] - record[1]))
+                    pos = record[2]
+                    continue
+                except _PARSE_ERRORS:
+                    pass
+            scan.skipped.append((pos, limit - pos))
+            pos = limit
+        if entry is not None:
+            pos = _read_indexed_chunk(buf, pos, entry, scan)
+    scan.good_bytes, scan.complete = data_end + _DATA_END_BYTES, True
+
+
+def _walk(buf: bytes, scan: McapScan) -> None:
+    """Read the records of `buf` (a file with no trusted summary) into `scan` until its data end
+    or the first record that is torn or does not parse."""
+    pos = len(_MAGIC)
+    while (record := _record_at(buf, pos, len(buf))) is not None:
         opcode, start, stop = record
         body = ReadDataStream(io.BytesIO(buf[start:stop]))
         if opcode == Opcode.DATA_END:
@@ -400,12 +422,14 @@ def _walk(buf: bytes, scan: McapScan, index: dict[int, ChunkIndex]) -> None:
             scan.stopped += f"; {len(scan.messages) - before} whole messages taken from that torn chunk"
 
 
-def _trusted_chunk_indexes(buf: bytes) -> list[ChunkIndex] | None:
-    """The chunk indexes of a file whose footer is whole (the closing magic, and a whole Footer
-    record before it) and whose summary can be trusted: the footer's summary CRC, unless the
-    writer left it 0, matches (it covers the summary and the footer up to the CRC), the summary's
-    records parse, and the chunks they list lie in order, apart, before the summary. None
-    otherwise: a torn file has no footer, and a summary that fails these places no chunk."""
+def _trusted_chunk_indexes(buf: bytes) -> tuple[list[ChunkIndex], int] | None:
+    """The chunk indexes, in file order, and the DataEnd record's offset, of a file whose footer
+    is whole (the closing magic, and a whole Footer record before it) and whose summary can be
+    trusted: the footer's summary CRC, unless the writer left it 0, matches (it covers the
+    summary and the footer up to the CRC), the summary's records parse, it lists chunks, and they
+    lie in order, apart, before the DataEnd record that ends the data section right before the
+    summary. None otherwise: a torn file has no footer, and a summary that fails these places
+    no chunk."""
     footer = len(buf) - len(_MAGIC) - _FOOTER.size
     if footer < len(_MAGIC) or not buf.endswith(_MAGIC):
         return None
@@ -426,12 +450,15 @@ def _trusted_chunk_indexes(buf: bytes) -> list[ChunkIndex] | None:
                 indexes.append(ChunkIndex.read(ReadDataStream(io.BytesIO(buf[start:pos]))))
             except _PARSE_ERRORS:
                 return None
-    end = len(_MAGIC)
-    for entry in sorted(indexes, key=lambda c: c.chunk_start_offset):
+    indexes.sort(key=lambda c: c.chunk_start_offset)
+    end, data_end = len(_MAGIC), summary_start - _DATA_END_BYTES
+    for entry in indexes:
         if entry.chunk_start_offset < end or entry.chunk_length < _RECORD_HEAD.size:
             return None
         end = entry.chunk_start_offset + entry.chunk_length
-    return indexes if end <= summary_start else None
+    if not indexes or end > data_end or buf[data_end] != Opcode.DATA_END:
+        return None
+    return indexes, data_end
 
 
 def _read_indexed_chunk(buf: bytes, pos: int, entry: ChunkIndex, scan: McapScan) -> int:
@@ -465,11 +492,14 @@ def _read_chunk(scan: McapScan, content: bytes, pos: int, stop: int,
     one bad chunk must not cost every good one behind it. `times`: its range as a trusted index
     says, else its header's (bounded later, by `_bounded_times`)."""
     try:
-        records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(content))), validate_crc=True)
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(content)))
+        records = breakup_chunk(chunk, validate_crc=True)
     except CRCValidationError as exc:
         why = f"fails its CRC ({exc})"
     except _PARSE_ERRORS as exc:
         why = f"does not parse ({_describe(exc)})"
+    except Exception as exc:  # noqa: BLE001 - the decompressors' own errors (zstd, lz4) on a damaged compression field
+        why = f"does not decompress as {chunk.compression!r} ({_describe(exc)})"
     else:
         if logged := [r.log_time for r in records if isinstance(r, Message)]:
             scan.whole_chunks.append(_WholeChunk(pos, min(logged), max(logged)))
@@ -488,25 +518,24 @@ def _bounded_times(scan: McapScan, chunk: DamagedChunk) -> tuple[int | None, int
     """The time range (start_ns, end_ns) to trust of a damaged chunk that no trusted index covers.
 
     The audit excuses what was lost between these times, and the range the chunk's header
-    states is in bytes its CRC does not cover: a damaged header could excuse a whole run. So the
-    whole chunks beside it in file order (the nearest before and after it that passed their CRC
-    and hold messages) bound it: the range starts no earlier than the first message of the one
-    before it and ends no later than the last message of the one after it (where there is
-    one). A stated range that is unreadable, runs backwards, or lies wholly outside those
-    bounds is replaced by the gap between the two (the last message before it to the first
-    after it), if both exist and that gap does not run backwards; else the range is unknown
+    states is in bytes its CRC does not cover: a damaged header could excuse a whole run. A
+    recorder logs in file order, so the chunk held what was logged between the whole chunks
+    beside it (the nearest before and after it that passed their CRC and hold messages): the
+    stated range is clipped to that gap, from the last message before it to the first after it
+    (where there is one). A stated range that is unreadable, runs backwards or lies wholly
+    outside the gap is replaced by the gap if both neighbours exist; else the range is unknown
     (None)."""
     before = next((c for c in reversed(scan.whole_chunks) if c.offset < chunk.offset), None)
     after = next((c for c in scan.whole_chunks if c.offset > chunk.offset), None)
+    low, high = before.last_ns if before else None, after.first_ns if after else None
+    if low is not None and high is not None and low > high:  # logged out of file order: no gap to trust
+        return None, None
     start, end = chunk.start_ns, chunk.end_ns
     if start is not None and end is not None and start <= end:
-        start = max(start, before.first_ns) if before else start
-        end = min(end, after.last_ns) if after else end
+        start, end = max(start, low) if low is not None else start, min(end, high) if high is not None else end
         if start <= end:
             return start, end
-    if before and after and before.last_ns <= after.first_ns:
-        return before.last_ns, after.first_ns
-    return None, None
+    return (low, high) if low is not None and high is not None else (None, None)
 
 
 def _describe(exc: BaseException) -> str:
@@ -682,8 +711,8 @@ def _what_is_lost(scan: McapScan, unreadable: str | None = None) -> str:
     if unreadable is not None:
         return f"the MCAP reader could not read its index ({unreadable}): rebuilt, every message kept"
     parts = [f"{head}: rewritten, its messages kept" for head in scan.damaged_heads]
-    parts += [f"{n} bytes between chunks at byte {at} do not parse (in a chunked file: message indexes, rebuilt): "
-              "skipped to the next chunk" for at, n in scan.skipped]
+    parts += [f"{n} bytes between chunks at byte {at} are no record a chunked file holds there, or do not parse: "
+              "skipped to the next chunk (message indexes rebuilt)" for at, n in scan.skipped]
     parts += [f"the chunk at byte {d.offset} ({d.length} bytes) {d.why}: its messages dropped, the chunks "
               "after it kept" for d in scan.damaged]
     if scan.orphaned:
@@ -695,7 +724,8 @@ def _what_is_lost(scan: McapScan, unreadable: str | None = None) -> str:
 
 def _write_mcap(stream: BinaryIO, scan: McapScan, note: dict[str, str]) -> None:
     writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.NONE)
-    writer.start(profile=scan.profile, library="flycns_bridge repair")
+    # a bag folder's files are ros2 (rosbags refuses another): a damaged Header leaves no profile
+    writer.start(profile=scan.profile or "ros2", library="flycns_bridge repair")
     schema_ids = {0: 0} | {s.id: writer.register_schema(s.name, s.encoding, s.data) for s in scan.schemas.values()}
     channel_ids = {c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], c.metadata)
                    for c in scan.channels.values()}
@@ -752,8 +782,8 @@ def main(argv: list[str] | None = None) -> int:
         if report["index_unreadable"]:
             lost.append("nothing: it rebuilt the index the MCAP reader could not read")
         if skipped := report["skipped_between_chunks"]:
-            lost.append(f"{sum(n for _, n in skipped)} bytes between chunks that do not parse (message indexes, "
-                        "which it rebuilt)")
+            lost.append(f"{sum(n for _, n in skipped)} unreadable bytes between chunks (which no indexed reader "
+                        "reads; it rebuilt the message indexes)")
         if report["damaged_heads"] and not lost:
             lost.append(f"nothing: it rewrote {len(report['damaged_heads'])} damaged chunk record heads")
         print(f"[record --repair] {bag}: kept {report['messages']} messages (the last logged at "
