@@ -515,6 +515,15 @@ def test_a_damaged_chunk_excuses_no_refusal_missing_away_from_it(tmp_path):
     assert report["rejections_lost_to_damage"] == len(lost) and not report["matches_bus_stats"]
 
 
+def test_packets_the_recount_refuses_because_a_damaged_chunk_took_the_sim_s_reports_are_set_aside(tmp_path):
+    _record(tmp_path / "bag", end="at the stop", complete=True, chunk_size=4096)  # this size's middle chunk
+    _damage_a_chunk(tmp_path / "bag", "middle")  # holds sim reports the next steps' packets need
+    report = audit(tmp_path / "bag")
+    assert set(report["reject_reasons"]) == {"future_step"} and report["stats_rejected_in_span"] == 0
+    assert report["refusals_set_aside_near_damage"] == report["rejected"] and report["rejected_in_stats_span"] == 0
+    assert report["matches_bus_stats"], report["mismatches"]
+
+
 def test_a_damaged_chunk_in_the_span_excuses_no_refusal_beyond_the_bus_s_count(tmp_path):
     # The bus counted neither the refusals the chunk holds nor one of the others: the bag holds one more.
     _refusals_and_a_damaged_chunk(tmp_path / "bag",

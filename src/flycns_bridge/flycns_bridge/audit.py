@@ -43,6 +43,7 @@ from . import auth, wire
 from .admission import Window
 from .bag import BagError, BagMessage, DamagedChunk, bag_command, read_messages
 from .bus_spec import BITS_PER_PACKET, NUM_LIMBS
+from .codec import RejectReason
 from .metering import BusMeter, StepStats, mean_bits
 from .schedule import FUTURE_STEPS
 from .topics import ACK_TOPIC, PACKET_CHANNELS, SLOT_TOPICS, STATS_TOPIC
@@ -103,6 +104,7 @@ def audit(bag: str | pathlib.Path, key: bytes | None = None, key_source: str | N
         "rejected_in_stats_span": span.bag if span else None,
         "stats_rejected_in_span": span.bus if span else None,
         "rejections_lost_to_damage": span.lost_to_damage if span else None,
+        "refusals_set_aside_near_damage": span.set_aside if span else None,
         # With no genuine /bus/stats there is nothing to match: a wrong key refuses every packet too.
         "matches_bus_stats": bool(count.reported) and not mismatches and (span is None or span.matches),
         "mismatches": mismatches[:20],
@@ -289,7 +291,7 @@ class Recount:
         self.meter = BusMeter(self.packets, key)
         self.reported: dict[Key, BusStats] = {}
         self.stats_at: list[tuple[int, BagMessage, BusStats]] = []  # (index in the replay, message, stats) in order
-        self.rejected_at: list[int] = []  # index in the replay of each refused packet
+        self.rejected_at: list[tuple[int, RejectReason]] = []  # (index in the replay, why) of each refused packet
         self.per_limb = np.zeros((2, NUM_LIMBS), dtype=np.int64)
         self.episode: int | None = None  # the bus's episode (None: not yet known, see _follow)
         self.followed: set[int] = set()  # every episode it has been
@@ -391,7 +393,7 @@ class Recount:
             self.per_limb[int(where[0]), where[1]] += 1
             self.episodes.add(int(msg.episode))
         else:
-            self.rejected_at.append(i)
+            self.rejected_at.append((i, rejection.reason))
 
     def _window(self) -> Window:
         """The bus's window (schedule.BusSchedule.window), rebuilt from what the bag holds. The
@@ -462,11 +464,13 @@ def _explained(key: Key, mine: StepStats, theirs: BusStats | None, count: Recoun
 @dataclass(frozen=True)
 class RejectionSpan:
     """The refused packets the bag holds and the rejections the bus reported, over the span of
-    /bus/stats the bag holds, and how many of the bus's a damaged chunk may have held (`excusable`)."""
+    /bus/stats the bag holds; how many of the bus's a damaged chunk may have held (`excusable`),
+    and how many of the recount's own refusals near one it set aside (`set_aside`)."""
 
     bag: int
     bus: int
     excusable: int = 0
+    set_aside: int = 0
 
     @property
     def lost_to_damage(self) -> int:
@@ -483,6 +487,9 @@ class RejectionSpan:
 DAMAGE_SLACK_STATS = 2  # stats either side of a damaged chunk's range: a refusal the recorder logged
 # in it reaches the bus about when the recorder got it, but the step it is billed to may close a
 # step or two later under load
+# Refusals that follow from the window the recount rebuilds: the sim reports, slots and packets a
+# damaged chunk took move it, so near one the recount may refuse what the bus took.
+WINDOW_REASONS = frozenset({RejectReason.FUTURE_STEP, RejectReason.STALE_STEP, RejectReason.WRONG_EPISODE})
 
 
 def rejections_in_span(count: Recount) -> RejectionSpan | None:
@@ -493,17 +500,20 @@ def rejections_in_span(count: Recount) -> RejectionSpan | None:
     each in about that order. A damaged chunk held what was logged in its time range, so the
     refusals it may have held are among those the bus reported from the last stats logged
     before that range to the first after it (DAMAGE_SLACK_STATS more each side), less the ones
-    the bag holds there; a chunk of unknown range may have held any of the span's."""
+    the bag holds there; a chunk of unknown range may have held any of the span's. There, the
+    recount's refusals for its window (WINDOW_REASONS) are set aside: what the chunk took may
+    have moved that window."""
     if not count.stats_at:
         return None
     (first_at, _, first), (last_at, _, last) = count.stats_at[0], count.stats_at[-1]
     began_late = int(first.episode) in count.began_late
-    bag = sum(1 for i in count.rejected_at if (not began_late or i > first_at) and i < last_at)
+    refused = [(i, why) for i, why in count.rejected_at if (not began_late or i > first_at) and i < last_at]
     start = int(first.total_rejected) - (0 if began_late else int(first.rejected_packets))
     bus = int(last.total_rejected) - start
     cov = count.coverage
     if cov.damaged_anywhere:
-        return RejectionSpan(bag, bus, bus)
+        kept = [i for i, why in refused if why not in WINDOW_REASONS]
+        return RejectionSpan(len(kept), bus, bus, len(refused) - len(kept))
     logged = [m.log_time_ns for _, m, _ in count.stats_at]
     totals = [start, *(int(stats.total_rejected) for _, _, stats in count.stats_at)]  # totals[k + 1]: stats k's
     windows = []  # (lo, hi): the bus's rejections from totals[lo] to totals[hi] are near a damaged chunk
@@ -513,14 +523,16 @@ def rejections_in_span(count: Recount) -> RejectionSpan | None:
         windows.append((max(b - DAMAGE_SLACK_STATS, 0), min(a + 1 + DAMAGE_SLACK_STATS, len(logged))))
     # the replay index each totals[k] was reported at (before the first: the span's own start)
     edges = [first_at if began_late else -1, *(i for i, _, _ in count.stats_at)]
-    excusable, reach = 0, 0
+    excusable, set_aside, reach = 0, 0, 0
     for lo, hi in sorted(windows):  # overlapping windows counted once
         lo = max(lo, reach)
         if hi > lo:
-            held = sum(1 for i in count.rejected_at if edges[lo] < i < edges[hi])
-            excusable += max(totals[hi] - totals[lo] - held, 0)  # what the bag lacks there, and only there
+            near = [why for i, why in refused if edges[lo] < i < edges[hi]]
+            doubtful = sum(why in WINDOW_REASONS for why in near)
+            set_aside += doubtful
+            excusable += max(totals[hi] - totals[lo] - (len(near) - doubtful), 0)  # what the bag lacks there, only there
             reach = hi
-    return RejectionSpan(bag, bus, excusable)
+    return RejectionSpan(len(refused) - set_aside, bus, excusable, set_aside)
 
 
 def _per_step_figures(steps: list[StepStats], last: BusStats | None) -> dict:
@@ -590,6 +602,9 @@ def summary_lines(report: dict, bag: pathlib.Path) -> list[str]:
         lines.append(f"{report['rejections_lost_to_damage']} of the {report['stats_rejected_in_span']} rejections "
                      "/bus/stats reports over the span the bag holds are not in it: a damaged chunk in that span "
                      "may have held their packets, so the bag's count may fall short of the bus's (never exceed it)")
+    if report["refusals_set_aside_near_damage"]:
+        lines.append(f"{report['refusals_set_aside_near_damage']} packets this audit refused for their step or "
+                     "episode near a damaged chunk are set aside: what the chunk took moves the window it rebuilds")
     if report["stats_before_mac"]:
         lines.append(f"error: {report['stats_before_mac']} /bus/stats messages have the layout BusStats had "
                      "before it carried a MAC: a bag recorded by an older version, which this audit cannot read")
