@@ -19,6 +19,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 RELOAD = r"""
 import sys, json, torch
 d, inp = sys.argv[1], torch.load(sys.argv[2])
+torch.set_num_threads(inp["threads"])  # MKL may split a product by thread count, and round it differently
 out = {}
 if inp["kind"] == "central":
     out["a"] = torch.jit.load(d + "/central.pt")(inp["state"])
@@ -38,7 +39,7 @@ def test_export_reloaded_in_a_fresh_process_gives_identical_outputs(kind, tmp_pa
     pol.state_norm.update(torch.randn(500, 48) * 3 + 1)  # non-trivial normalizer inside the artifacts
     export_policy(pol, tmp_path / "pol", dict(method="central" if kind == "central" else "full"))
     b = 5
-    inp = dict(kind=kind, state=torch.randn(b, 48) * 2, limb_obs=torch.randn(b, 9), limb_id=torch.tensor([0, 1, 2, 3, 1]),
+    inp = dict(kind=kind, threads=torch.get_num_threads(), state=torch.randn(b, 48) * 2, limb_obs=torch.randn(b, 9), limb_id=torch.tensor([0, 1, 2, 3, 1]),
                global_obs=torch.randn(b, 12), msg_up=torch.rand(b, 4, 32), age_up=torch.tensor([[0.0, 3, 16, 40]] * b),
                msg_down=torch.rand(b, 32), age_down=torch.tensor([0.0, 1, 2, 16, 99]))
     torch.save(inp, tmp_path / "in.pt")
